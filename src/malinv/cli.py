@@ -1,0 +1,223 @@
+"""The ``malinv`` command line: parse, call the API, print. Nothing else lives here.
+
+Exit status: 0 success; 1 the computation could not give an answer; 2 bad input or
+usage, with one line on stderr naming the file, line or field, and the problem.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+from .errors import ComputationError, InputError
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors and exit status 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        raise InputError("command line", self.prog, message)
+
+
+def _finite(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
+    return value
+
+
+def _positive(text: str) -> float:
+    value = _finite(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"{text} must be positive")
+    return value
+
+
+def _nonnegative(text: str) -> float:
+    value = _finite(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text} must not be negative")
+    return value
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text} must not be negative")
+    return value
+
+
+def _units_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--units",
+        choices=("consistent", "report"),
+        default="consistent",
+        help="consistent (physical, default) or the report's mixed in-lb/slug-in^2 arithmetic",
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser (flags as in CONVENTIONS.md)."""
+    parser = _Parser(prog="malinv", description="Thrust malalignment from nozzle tracks.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    s = sub.add_parser("simulate", help="write a simulated nozzle track CSV")
+    s.add_argument("--missile", default="report-typical", help="bundled name or TOML path")
+    s.add_argument("--alpha", type=_finite, required=True, help="malalignment, rad")
+    s.add_argument("--phase", type=_finite, default=0.0, help="thrust phase, rad")
+    s.add_argument("--spin", type=_finite, default=0.0, help="initial spin, rev/s")
+    s.add_argument("--ignition-time", type=_finite, default=0.0, help="s on the track clock")
+    s.add_argument("--t-end", type=_positive, default=1.2, help="last sample time, s")
+    s.add_argument("--rate", type=_positive, default=1000.0, help="sample rate, Hz")
+    s.add_argument("--noise", type=_nonnegative, default=0.0, help="noise sigma, track length unit")
+    s.add_argument("--seed", type=_seed, default=0, help="noise seed")
+    s.add_argument("--length-unit", choices=("in", "ft", "mm", "cm", "m"), default="in")
+    s.add_argument("--inertia-rates", action="store_true", help="include dI/dt terms (eqs. 14-16)")
+    _units_arg(s)
+    s.add_argument("-o", "--output", required=True, help="output CSV")
+    s.add_argument("--json", action="store_true", help="print a JSON summary")
+
+    f = sub.add_parser("fit", help="estimate alpha, phase and spin from a track CSV")
+    f.add_argument("track", help="track CSV")
+    f.add_argument("--missile", default="report-typical", help="bundled name or TOML path")
+    f.add_argument("--free", default="", help="extra free parameters, comma-separated")
+    f.add_argument("--fix", default="", help="NAME=VALUE,... fixed parameters")
+    f.add_argument("--loss", choices=("linear", "soft_l1", "huber"), default="linear")
+    f.add_argument("--json", action="store_true", help="print the result as JSON")
+    f.add_argument("-o", "--output", help="write the JSON result here")
+    f.add_argument("--plot", help="write a figure of the fit (PNG)")
+
+    v = sub.add_parser("validate", help="Appendix II checks against exact solutions")
+    v.add_argument("--json", action="store_true")
+
+    ls = sub.add_parser("listing", help="the report's Appendix I listing, as CSV")
+    ls.add_argument("--alpha", type=_finite, required=True, help="malalignment, rad")
+    ls.add_argument("--spin", type=_finite, default=0.0, help="initial spin, rev/s")
+
+    c = sub.add_parser("curves", help="regenerate the report's prediction curves (PNG)")
+    _units_arg(c)
+    c.add_argument("--out", required=True, help="output directory")
+    return parser
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from .missile import load_missile
+    from .simulate import default_times, simulate
+    from .track import write_track
+    from .units import length_factor
+
+    missile = load_missile(args.missile)
+    t = default_times(args.t_end, args.rate)
+    if len(t) < 2:
+        raise InputError("command line", "--t-end/--rate", "fewer than two samples")
+    result = simulate(
+        missile, args.alpha, args.phase, args.spin, t=t, ignition_time=args.ignition_time,
+        units=args.units, inertia_rate_terms=args.inertia_rates,
+    )
+    factor = length_factor(args.length_unit)
+    rng = np.random.default_rng(args.seed)
+    noise = rng.normal(0.0, args.noise * factor, size=(2, len(t))) if args.noise else np.zeros((2, len(t)))
+    x, y = result.x + noise[0], result.y + noise[1]
+    comments = [
+        f"malinv simulate: missile={missile.name} alpha={args.alpha!r} rad phase={args.phase!r} rad "
+        f"spin={args.spin!r} rev/s ignition_time={args.ignition_time!r} s units={args.units}",
+        f"noise={args.noise!r} {args.length_unit} seed={args.seed} inertia_rates={args.inertia_rates}",
+    ]
+    write_track(args.output, t, x, y, args.length_unit, comments)
+    if args.json:
+        summary = {
+            "output": str(args.output),
+            "missile": missile.name,
+            "parameters": {
+                "alpha": {"value": args.alpha, "unit": "rad"},
+                "phase": {"value": args.phase, "unit": "rad"},
+                "spin": {"value": args.spin, "unit": "rev/s"},
+                "ignition_time": {"value": args.ignition_time, "unit": "s"},
+            },
+            "units": args.units,
+            "inertia_rate_terms": args.inertia_rates,
+            "n_samples": len(t),
+            "t_end": float(t[-1]),
+            "rate": args.rate,
+            "noise_sigma": {"value": args.noise, "unit": args.length_unit},
+            "seed": args.seed,
+            "max_radius": {"value": float(np.hypot(result.x, result.y).max() / factor),
+                           "unit": args.length_unit},
+            "final_position": {"x": float(result.x[-1] / factor), "y": float(result.y[-1] / factor),
+                               "unit": args.length_unit},
+            "max_theta": {"value": float(result.theta.max()), "unit": "rad"},
+        }
+        print(json.dumps(summary, indent=1))
+    return 0
+
+
+def _cmd_fit(args: argparse.Namespace) -> int:
+    from .fit import run_fit_command
+
+    return run_fit_command(args)
+
+
+def _cmd_validate(args: argparse.Namespace) -> int:
+    from .validation import format_table, validate
+
+    rows = validate()
+    print(json.dumps(rows, indent=1) if args.json else format_table(rows))
+    return 0
+
+
+def _cmd_listing(args: argparse.Namespace) -> int:
+    from .listing import listing_csv
+
+    sys.stdout.write(listing_csv(args.alpha, args.spin))
+    return 0
+
+
+def _cmd_curves(args: argparse.Namespace) -> int:
+    from .curves import make_curves
+
+    paths = make_curves(Path(args.out), units=args.units)
+    for path in paths:
+        print(path)
+    return 0
+
+
+COMMANDS = {
+    "simulate": _cmd_simulate,
+    "fit": _cmd_fit,
+    "validate": _cmd_validate,
+    "listing": _cmd_listing,
+    "curves": _cmd_curves,
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``malinv`` console script."""
+    try:
+        args = build_parser().parse_args(argv)
+        return COMMANDS[args.command](args)
+    except InputError as exc:
+        print(f"malinv: error: {exc}", file=sys.stderr)
+        return 2
+    except ComputationError as exc:
+        print(f"malinv: cannot compute: {exc}", file=sys.stderr)
+        return 1
+    except BrokenPipeError:
+        return 0
+    except KeyboardInterrupt:
+        print("malinv: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,32 @@
+"""Exceptions that the command line turns into one-line messages."""
+
+from __future__ import annotations
+
+
+class InputError(ValueError):
+    """Bad input: a file, a field or a command-line value that malinv cannot use.
+
+    The message names where the problem is (``source``: a file path or ``"command
+    line"``; ``where``: a line number or field name) and what is wrong. The command
+    line prints it on one line and exits with status 2.
+
+    Parameters
+    ----------
+    source
+        File path, or a description such as ``"command line"``.
+    where
+        Line (``"line 12"``) or field (``"mass_properties.weight"``), or ``None``.
+    problem
+        What is wrong, in plain words.
+    """
+
+    def __init__(self, source: str, where: str | None, problem: str) -> None:
+        self.source = str(source)
+        self.where = where
+        self.problem = problem
+        location = f"{self.source}: {where}" if where else self.source
+        super().__init__(f"{location}: {problem}")
+
+
+class ComputationError(RuntimeError):
+    """The computation could not give an answer (command-line exit status 1)."""

@@ -1,0 +1,416 @@
+"""Integrate the model over a track's sample times, with or without sensitivities.
+
+The integration grid holds every sample time and every thrust or mass-property knot
+(shifted by the ignition time), so the scheme never steps across a jump or a kink;
+gaps wider than ``h_max`` are split into equal substeps. Nodes tied to a knot move with
+the ignition time, which makes the discrete solution differentiable in it too.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import _compiled, model, units
+from .errors import InputError
+from .missile import Missile, load_missile
+
+UNIT_SYSTEMS = ("consistent", "report")
+REPORT_MOMENT_FACTOR = units.INCH_M / units.FOOT_M  # in-lb / slug-in^2 taken as rad/s^2
+DEFAULT_H_MAX_S = 1e-3
+MAX_ROTATION_PER_STEP_RAD = 0.1
+TWO_PI = 2.0 * math.pi
+
+
+def default_times(t_end_s: float = 1.2, rate_hz: float = 1000.0) -> np.ndarray:
+    """Sample times 0, 1/rate, ..., t_end (s)."""
+    n = int(round(t_end_s * rate_hz))
+    return np.arange(n + 1) / rate_hz
+
+
+@dataclass(frozen=True)
+class Setup:
+    """Everything about a run that is not a differentiated parameter."""
+
+    missile: Missile
+    units: str = "consistent"
+    inertia_rate_terms: bool = False
+
+    def constants(self) -> np.ndarray:
+        """The model's constant vector ``c`` (see :mod:`malinv.model`)."""
+        m = self.missile
+        if self.units not in UNIT_SYSTEMS:
+            raise InputError("units", None, f"expected one of {', '.join(UNIT_SYSTEMS)}")
+        law0, law1 = (1.0, 0.0) if m.law == "constant" else (0.0, 1.0 / m.reference_thrust_n)
+        return np.array(
+            [
+                m.thrust_arm_m,
+                law0,
+                law1,
+                REPORT_MOMENT_FACTOR if self.units == "report" else 1.0,
+                1.0 if self.inertia_rate_terms else 0.0,
+                m.transverse_damping_n_m_s,
+                m.roll_damping_n_m_s,
+                m.friction_torque_n_m,
+                m.friction_rate_rad_s,
+                m.cg_offset_m[0],
+                m.cg_offset_m[1],
+                m.gravity_m_s2,
+            ]
+        )
+
+    def segments(self) -> tuple[np.ndarray, np.ndarray]:
+        """Knots (table time, s) and the model's coefficients on each interval.
+
+        Returns ``knots`` (k,) and ``coeffs`` (k + 1, 11): row i holds interval i
+        (before knot 0, between knots i-1 and i, after the last) as
+        ``(T0, T1, W0, W1, S0, S1, S2, Ir0, Ir1, It0, It1)`` (see
+        :mod:`malinv.model`).
+        """
+        m = self.missile
+        knots = m.knots_s()
+        tables = (m.thrust_n, m.weight_n, m.cg_z_m, m.roll_inertia_kg_m2, m.transverse_inertia_kg_m2)
+        lin = np.zeros((len(knots) + 1, len(tables), 2))
+        for j, table in enumerate(tables):
+            lim = np.array([table.limits(k) for k in knots])
+            slope = (lim[1:, 0] - lim[:-1, 1]) / np.diff(knots)
+            lin[0, j, 0], lin[-1, j, 0] = lim[0, 0], lim[-1, 1]
+            lin[1:-1, j] = np.stack([lim[:-1, 1] - slope * knots[:-1], slope], axis=-1)
+        thrust, weight, cg, roll, trans = (lin[:, j] for j in range(len(tables)))
+        if m.static_moment_poly_n_m is None:
+            static = np.stack(
+                [weight[:, 0] * cg[:, 0],
+                 weight[:, 0] * cg[:, 1] + weight[:, 1] * cg[:, 0],
+                 weight[:, 1] * cg[:, 1]],
+                axis=-1,
+            )
+        else:
+            poly = np.zeros(3)
+            poly[: len(m.static_moment_poly_n_m)] = m.static_moment_poly_n_m
+            t_lo, t_hi = m.weight_n.time_s[0], m.weight_n.time_s[-1]
+            mid = np.concatenate([[t_lo - 1.0], 0.5 * (knots[1:] + knots[:-1]), [t_hi + 1.0]])
+            static = np.tile(poly, (len(mid), 1))
+            for bound, rows in ((t_lo, mid < t_lo), (t_hi, mid > t_hi)):
+                static[rows] = [np.polyval(poly[::-1], bound), 0.0, 0.0]
+        return knots, np.hstack([thrust, weight, static, roll, trans])
+
+
+def initial_state(spin_rev_s: float) -> np.ndarray:
+    """Hanging straight down, at rest but for the spin (rev/s)."""
+    return np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, TWO_PI * spin_rev_s])
+
+
+def build_grid(
+    t_s: np.ndarray,
+    ignition_time_s: float,
+    knots_s: np.ndarray,
+    coeffs: np.ndarray,
+    h_max_s: float,
+    t0_s: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Integration steps from ``t0_s`` through the sample times ``t_s``.
+
+    Returns
+    -------
+    data
+        (N_STEP_DATA, n_steps) per-step data for the model.
+    after_step
+        For each sample, the index of the step that ends on it (-1: the initial state,
+        for samples at or before ``t0_s``).
+    """
+    later = t_s > t0_s
+    knot_t = knots_s + ignition_time_s
+    inside = (knot_t > t0_s) & (knot_t < (t_s[-1] if later.any() else t0_s))
+    # Fixed points: (u, v, is_sample), at time u + v * t_ign.
+    u = np.concatenate([[t0_s], t_s[later], knots_s[inside]])
+    v = np.concatenate([[0.0], np.zeros(later.sum()), np.ones(inside.sum())])
+    is_sample = np.concatenate([[False], np.ones(later.sum(), bool), np.zeros(inside.sum(), bool)])
+    order = np.argsort(u + v * ignition_time_s, kind="stable")
+    u, v, is_sample = u[order], v[order], is_sample[order]
+    value = u + v * ignition_time_s
+
+    gaps = np.diff(value)
+    n_sub = np.maximum(1, np.ceil(gaps / h_max_s - 1e-9)).astype(int)
+    first = np.repeat(np.arange(len(gaps)), n_sub)
+    offset = np.arange(n_sub.sum()) - np.repeat(np.cumsum(n_sub) - n_sub, n_sub)
+    frac = offset / n_sub[first]
+    du, dv = np.diff(u), np.diff(v)
+    t_u = u[first] + frac * du[first]
+    t_v = v[first] + frac * dv[first]
+    h_u = du[first] / n_sub[first]
+    h_v = dv[first] / n_sub[first]
+    mid_tau = t_u + (t_v - 1.0) * ignition_time_s + 0.5 * (h_u + h_v * ignition_time_s)
+    segment = coeffs[np.searchsorted(knots_s, mid_tau, side="right")]
+    data = np.vstack([t_u, t_v, h_u, h_v, segment.T])
+
+    step_end = np.cumsum(n_sub) - 1  # step ending on fixed point i + 1
+    after_step = np.full(len(t_s), -1)
+    after_step[later] = step_end[is_sample[1:]]
+    return data, after_step
+
+
+def integrate(
+    x0: np.ndarray,
+    p: np.ndarray,
+    c: np.ndarray,
+    data: np.ndarray,
+    sens0: np.ndarray | None = None,
+) -> np.ndarray:
+    """Run the compiled chunks over all steps.
+
+    Returns the states after each step, (n_steps, 7), or with ``sens0`` (7, 5) the
+    augmented states (n_steps, 7 + 35): state, then the sensitivity matrix in
+    column-major order.
+    """
+    fns = _compiled.functions()
+    chunk = _compiled.CHUNK
+    n = data.shape[1]
+    n_pad = -n % chunk
+    if n_pad:
+        pad = np.repeat(data[:, -1:], n_pad, axis=1)
+        pad[2:4] = 0.0  # zero-length steps: the state stays put
+        data = np.hstack([data, pad])
+    if sens0 is None:
+        fn, z = fns["chunk"], np.asarray(x0, float)
+    else:
+        fn, z = fns["chunk_sens"], np.concatenate([x0, sens0.ravel(order="F")])
+    out = np.empty((data.shape[1], z.size))
+    for start in range(0, data.shape[1], chunk):
+        block = fn(z, p, c, data[:, start : start + chunk]).full()
+        out[start : start + chunk] = block.T
+        z = block[:, -1]
+    return out[:n]
+
+
+def nozzle_xy(q: np.ndarray, nozzle_z_m: float) -> np.ndarray:
+    """Inertial X, Y (m) of the nozzle exit for quaternions ``q`` (n, 4)."""
+    w, x, y, z = q.T
+    return nozzle_z_m * np.stack([2 * (x * z + w * y), 2 * (y * z - w * x)], axis=-1)
+
+
+def nozzle_xy_jacobian(q: np.ndarray, nozzle_z_m: float) -> np.ndarray:
+    """d(X, Y)/dq, shape (n, 2, 4)."""
+    w, x, y, z = q.T
+    jac = np.stack(
+        [np.stack([y, z, w, x], axis=-1), np.stack([-x, -w, z, y], axis=-1)], axis=1
+    )
+    return 2.0 * nozzle_z_m * jac
+
+
+def nutation(q: np.ndarray) -> np.ndarray:
+    """Angle between the body axis z' and the vertical Z (rad), accurate near 0."""
+    w, x, y, z = q.T
+    return 2.0 * np.arctan2(np.hypot(x, y), np.hypot(w, z))
+
+
+@dataclass(frozen=True, repr=False)
+class SimulationResult:
+    """A simulated firing at the requested sample times.
+
+    Attributes
+    ----------
+    t
+        Sample times, s (track clock).
+    x, y
+        Inertial X and Y of the nozzle exit, m.
+    theta
+        Nutation: angle between the missile axis and the vertical, rad.
+    spin
+        Body rate about the missile axis, rev/s.
+    state
+        Full state at each sample, (n, 7): quaternion (w, x, y, z) and body rates
+        (rad/s).
+    missile
+        The missile simulated.
+    params
+        alpha (rad), phase (rad), spin (rev/s), ignition_time (s), thrust_scale.
+    units
+        ``"consistent"`` or ``"report"``.
+    inertia_rate_terms
+        Whether the report's dI/dt terms were on.
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    theta: np.ndarray
+    spin: np.ndarray
+    state: np.ndarray
+    missile: Missile
+    params: dict[str, float] = field(default_factory=dict)
+    units: str = "consistent"
+    inertia_rate_terms: bool = False
+
+    def nutation_rates(self) -> tuple[np.ndarray, np.ndarray]:
+        """Nutation rate (rad/s) and acceleration (rad/s^2) at the samples.
+
+        From the model's state derivative (right-continuous at thrust jumps). Where
+        the axis is exactly vertical (the rest state), the limits for motion starting
+        from rest are returned.
+        """
+        setup = Setup(self.missile, self.units, self.inertia_rate_terms)
+        pr = self.params
+        p = np.array([pr["alpha"], pr["phase"], pr["ignition_time"], pr["thrust_scale"]])
+        x_dot = state_derivative(setup, self.state, self.t, p)
+        return nutation_rates(self.state, x_dot)
+
+    def __repr__(self) -> str:
+        p = ", ".join(f"{k}={v:.6g}" for k, v in self.params.items())
+        return (
+            f"SimulationResult(missile={self.missile.name!r}, {p}, units={self.units!r}, "
+            f"n={len(self.t)}, t=[{self.t[0]:.6g}, {self.t[-1]:.6g}] s)"
+        )
+
+
+def _check_number(name: str, value: float) -> float:
+    value = float(value)
+    if not math.isfinite(value):
+        raise InputError("simulate", name, f"must be a finite number, got {value}")
+    return value
+
+
+def simulate(
+    missile: Missile | str,
+    alpha: float,
+    phase: float = 0.0,
+    spin: float = 0.0,
+    t: np.ndarray | None = None,
+    ignition_time: float = 0.0,
+    units: str = "consistent",
+    thrust_scale: float = 1.0,
+    inertia_rate_terms: bool = False,
+    h_max: float | None = None,
+) -> SimulationResult:
+    """Simulate a firing on the stand.
+
+    Parameters
+    ----------
+    missile
+        A :class:`~malinv.missile.Missile` or a name/path for :func:`load_missile`.
+    alpha
+        Malalignment angle, rad.
+    phase
+        Thrust phase: body clock angle of the malalignment moment, rad.
+    spin
+        Initial spin rate, rev/s.
+    t
+        Sample times, s (strictly increasing); default 0 to 1.2 s at 1 kHz.
+    ignition_time
+        Ignition on the track clock, s.
+    units
+        ``"consistent"`` (physical) or ``"report"`` (the report's in-lb over slug-in^2
+        arithmetic: angular accelerations 1/12 of the physical ones).
+    thrust_scale
+        Factor on the thrust curve.
+    inertia_rate_terms
+        Include the report's dI/dt terms (eqs. 14-16).
+    h_max
+        Largest integration step, s; default 1 ms, or less at high spin.
+
+    Returns
+    -------
+    SimulationResult
+    """
+    m = load_missile(missile)
+    setup = Setup(m, units, inertia_rate_terms)
+    names = ("alpha", "phase", "spin", "ignition_time", "thrust_scale")
+    values = [_check_number(n, v) for n, v in zip(names, (alpha, phase, spin, ignition_time, thrust_scale), strict=True)]
+    t_s = default_times() if t is None else np.asarray(t, float)
+    if t_s.ndim != 1 or t_s.size == 0 or np.any(np.diff(t_s) <= 0) or not np.all(np.isfinite(t_s)):
+        raise InputError("simulate", "t", "sample times must be finite and strictly increasing")
+    x0 = initial_state(values[2])
+    p = np.array([values[0], values[1], values[3], values[4]])
+    states = run(setup, x0, p, t_s, h_max)
+    q = states[:, :4]
+    xy = nozzle_xy(q, m.nozzle_z_m)
+    return SimulationResult(
+        t=t_s,
+        x=xy[:, 0],
+        y=xy[:, 1],
+        theta=nutation(q),
+        spin=states[:, 6] / TWO_PI,
+        state=states,
+        missile=m,
+        params=dict(zip(names, values, strict=True)),
+        units=units,
+        inertia_rate_terms=inertia_rate_terms,
+    )
+
+
+def step_limit(x0: np.ndarray, h_max: float | None) -> float:
+    """Largest step: ``h_max``, or 1 ms capped so the body turns < 0.1 rad a step."""
+    if h_max is not None:
+        return float(h_max)
+    rate = float(np.linalg.norm(x0[4:7]))
+    return min(DEFAULT_H_MAX_S, MAX_ROTATION_PER_STEP_RAD / rate) if rate > 0 else DEFAULT_H_MAX_S
+
+
+def run(
+    setup: Setup,
+    x0: np.ndarray,
+    p: np.ndarray,
+    t_s: np.ndarray,
+    h_max: float | None = None,
+    sens0: np.ndarray | None = None,
+    t0_s: float = 0.0,
+) -> np.ndarray:
+    """States (or augmented states with ``sens0``) at the sample times ``t_s``.
+
+    Samples at or before ``t0_s`` get the initial state.
+    """
+    knots, coeffs = setup.segments()
+    data, after = build_grid(t_s, p[2], knots, coeffs, step_limit(x0, h_max), t0_s)
+    z0 = np.asarray(x0, float) if sens0 is None else np.concatenate([x0, sens0.ravel(order="F")])
+    if data.shape[1] == 0:
+        return np.tile(z0, (len(t_s), 1))
+    out = integrate(x0, p, setup.constants(), data, sens0)
+    return np.where((after >= 0)[:, None], out[np.maximum(after, 0)], z0)
+
+
+def state_derivative(setup: Setup, states: np.ndarray, t_s: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Model right-hand side at each sample, (n, 7); right-continuous at knots."""
+    knots, coeffs = setup.segments()
+    segment = coeffs[np.searchsorted(knots, t_s - p[2], side="right")]
+    data = np.hstack([np.zeros((len(t_s), 4)), segment]).T
+    rhs = _compiled.functions()["rhs"].map(len(t_s))
+    return rhs(states.T, t_s[None, :], p, setup.constants(), data).full().T
+
+
+def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rotate body vectors ``v`` (n, 3) into the inertial frame by quaternions ``q``."""
+    w, u = q[:, :1], q[:, 1:]
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
+
+
+def nutation_rates(states: np.ndarray, x_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Nutation rate and acceleration from states and their derivatives."""
+    q = states[:, :4]
+    axis = _rotate(q, np.tile([0.0, 0.0, 1.0], (len(q), 1)))
+    w_in = _rotate(q, states[:, 4:7])
+    w_dot_in = _rotate(q, x_dot[:, 4:7])
+    n_dot = np.cross(w_in, axis)
+    n_ddot = np.cross(w_dot_in, axis) + np.cross(w_in, n_dot)
+    s = np.hypot(axis[:, 0], axis[:, 1])
+    vertical = s < 1e-12
+    s_safe = np.where(vertical, 1.0, s)
+    s_dot = np.where(
+        vertical,
+        np.hypot(n_dot[:, 0], n_dot[:, 1]),
+        np.einsum("ij,ij->i", axis[:, :2], n_dot[:, :2]) / s_safe,
+    )
+    s_ddot = np.where(
+        vertical,
+        np.hypot(n_ddot[:, 0], n_ddot[:, 1]),
+        (
+            np.einsum("ij,ij->i", n_dot[:, :2], n_dot[:, :2])
+            + np.einsum("ij,ij->i", axis[:, :2], n_ddot[:, :2])
+            - s_dot**2
+        )
+        / s_safe,
+    )
+    theta_dot = s_dot * axis[:, 2] - s * n_dot[:, 2]
+    theta_ddot = s_ddot * axis[:, 2] - s * n_ddot[:, 2]
+    return theta_dot, theta_ddot
