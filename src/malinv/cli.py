@@ -122,17 +122,29 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if len(t) < 2:
         raise InputError("command line", "--t-end/--rate", "fewer than two samples")
     result = simulate(
-        missile, args.alpha, args.phase, args.spin, t=t, ignition_time=args.ignition_time,
-        units=args.units, inertia_rate_terms=args.inertia_rates,
+        missile,
+        args.alpha,
+        args.phase,
+        args.spin,
+        t=t,
+        ignition_time=args.ignition_time,
+        units=args.units,
+        inertia_rate_terms=args.inertia_rates,
     )
     factor = length_factor(args.length_unit)
     rng = np.random.default_rng(args.seed)
-    noise = rng.normal(0.0, args.noise * factor, size=(2, len(t))) if args.noise else np.zeros((2, len(t)))
+    noise = (
+        rng.normal(0.0, args.noise * factor, size=(2, len(t)))
+        if args.noise
+        else np.zeros((2, len(t)))
+    )
     x, y = result.x + noise[0], result.y + noise[1]
     comments = [
-        f"malinv simulate: missile={missile.name} alpha={args.alpha!r} rad phase={args.phase!r} rad "
-        f"spin={args.spin!r} rev/s ignition_time={args.ignition_time!r} s units={args.units}",
-        f"noise={args.noise!r} {args.length_unit} seed={args.seed} inertia_rates={args.inertia_rates}",
+        f"malinv simulate: missile={missile.name} alpha={args.alpha!r} rad "
+        f"phase={args.phase!r} rad spin={args.spin!r} rev/s "
+        f"ignition_time={args.ignition_time!r} s units={args.units}",
+        f"noise={args.noise!r} {args.length_unit} seed={args.seed} "
+        f"inertia_rates={args.inertia_rates}",
     ]
     write_track(args.output, t, x, y, args.length_unit, comments)
     if args.json:
@@ -152,10 +164,15 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             "rate": args.rate,
             "noise_sigma": {"value": args.noise, "unit": args.length_unit},
             "seed": args.seed,
-            "max_radius": {"value": float(np.hypot(result.x, result.y).max() / factor),
-                           "unit": args.length_unit},
-            "final_position": {"x": float(result.x[-1] / factor), "y": float(result.y[-1] / factor),
-                               "unit": args.length_unit},
+            "max_radius": {
+                "value": float(np.hypot(result.x, result.y).max() / factor),
+                "unit": args.length_unit,
+            },
+            "final_position": {
+                "x": float(result.x[-1] / factor),
+                "y": float(result.y[-1] / factor),
+                "unit": args.length_unit,
+            },
             "max_theta": {"value": float(result.theta.max()), "unit": "rad"},
         }
         print(json.dumps(summary, indent=1))

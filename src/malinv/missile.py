@@ -214,7 +214,7 @@ class _Reader:
         if node is None:
             return float(default)  # type: ignore[arg-type]
         if not isinstance(node, dict) or "value" not in node:
-            raise self.fail(where, "expected a table like { value = 1.0, unit = \"in\" }")
+            raise self.fail(where, 'expected a table like { value = 1.0, unit = "in" }')
         value = self._number(f"{where}.value", node["value"])
         value *= self._unit(where, node, dimension)
         if positive and value <= 0.0:
@@ -235,7 +235,7 @@ class _Reader:
     ) -> np.ndarray:
         node = self.get(where)
         if not isinstance(node, dict) or "values" not in node:
-            raise self.fail(where, "expected a table like { values = [...], unit = \"s\" }")
+            raise self.fail(where, 'expected a table like { values = [...], unit = "s" }')
         raw = node["values"]
         if not isinstance(raw, list) or not raw:
             raise self.fail(f"{where}.values", "expected a non-empty list of numbers")
@@ -325,7 +325,7 @@ def parse_missile(text: str, source: str = "<string>", base_dir: Path | None = N
     if node is not None:
         where = "mass_properties.static_moment"
         if not isinstance(node, dict) or not isinstance(node.get("polynomial"), list):
-            raise r.fail(where, "expected { polynomial = [c0, c1, c2], unit = \"lbf*in\" }")
+            raise r.fail(where, 'expected { polynomial = [c0, c1, c2], unit = "lbf*in" }')
         coefs = [r._number(f"{where}.polynomial[{i}]", c) for i, c in enumerate(node["polynomial"])]
         if not 1 <= len(coefs) <= 3:
             raise r.fail(f"{where}.polynomial", "give 1 to 3 coefficients (degree <= 2)")
@@ -406,13 +406,18 @@ def read_eng(path: str | Path) -> Table:
         where = f"line {number}"
         if not header_seen:
             if len(parts) < 7:
-                raise InputError(source, where, "RASP header needs 7 fields "
-                                 "(name diameter length delays propellant-kg total-kg maker)")
+                raise InputError(
+                    source,
+                    where,
+                    "RASP header needs 7 fields "
+                    "(name diameter length delays propellant-kg total-kg maker)",
+                )
             try:
                 [float(p) for p in parts[1:3] + parts[4:6]]
             except ValueError:
-                raise InputError(source, where, "RASP header: diameter, length and "
-                                 "masses must be numbers") from None
+                raise InputError(
+                    source, where, "RASP header: diameter, length and masses must be numbers"
+                ) from None
             header_seen = True
             continue
         if len(parts) != 2:

@@ -112,9 +112,9 @@ def inertia_and_loads(tau: ca.SX, seg: ca.SX, c: ca.SX) -> tuple[ca.SX, ...]:
     ee = ca.dot(e, e) * ca.SX.eye(3) - e @ e.T
     ae = axis @ e.T + e @ axis.T
     inertia = ca.diag(ca.vertcat(i_trans, i_trans, i_roll)) + (weight * ee - static * ae) / g
-    inertia_rate = ca.diag(ca.vertcat(seg[10], seg[10], seg[8])) + (
-        weight_rate * ee - static_rate * ae
-    ) / g
+    inertia_rate = (
+        ca.diag(ca.vertcat(seg[10], seg[10], seg[8])) + (weight_rate * ee - static_rate * ae) / g
+    )
     return inertia, inertia_rate, thrust, weight, static
 
 
@@ -209,9 +209,7 @@ def build_functions() -> list[ca.Function]:
     sens_next = ca.jtimes(x_next, ca.vertcat(x, p), ca.vertcat(sens, seed_p))
     z = ca.vertcat(x, ca.vec(sens))
     z_next = ca.vertcat(x_next, ca.vec(sens_next))
-    step_sens = ca.Function(
-        "step_sens", [z, p, c, d], [z_next], ["z", "p", "c", "d"], ["z_next"]
-    )
+    step_sens = ca.Function("step_sens", [z, p, c, d], [z_next], ["z", "p", "c", "d"], ["z_next"])
 
     t = ca.SX.sym("t")
     tau = t - p[2]

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import _compiled, model, units
+from . import _compiled, units
 from .errors import InputError
 from .missile import Missile, load_missile
 
@@ -26,7 +26,7 @@ TWO_PI = 2.0 * math.pi
 
 def default_times(t_end_s: float = 1.2, rate_hz: float = 1000.0) -> np.ndarray:
     """Sample times 0, 1/rate, ..., t_end (s)."""
-    n = int(round(t_end_s * rate_hz))
+    n = math.floor(t_end_s * rate_hz + 1e-9)
     return np.arange(n + 1) / rate_hz
 
 
@@ -71,7 +71,13 @@ class Setup:
         """
         m = self.missile
         knots = m.knots_s()
-        tables = (m.thrust_n, m.weight_n, m.cg_z_m, m.roll_inertia_kg_m2, m.transverse_inertia_kg_m2)
+        tables = (
+            m.thrust_n,
+            m.weight_n,
+            m.cg_z_m,
+            m.roll_inertia_kg_m2,
+            m.transverse_inertia_kg_m2,
+        )
         lin = np.zeros((len(knots) + 1, len(tables), 2))
         for j, table in enumerate(tables):
             lim = np.array([table.limits(k) for k in knots])
@@ -81,9 +87,11 @@ class Setup:
         thrust, weight, cg, roll, trans = (lin[:, j] for j in range(len(tables)))
         if m.static_moment_poly_n_m is None:
             static = np.stack(
-                [weight[:, 0] * cg[:, 0],
-                 weight[:, 0] * cg[:, 1] + weight[:, 1] * cg[:, 0],
-                 weight[:, 1] * cg[:, 1]],
+                [
+                    weight[:, 0] * cg[:, 0],
+                    weight[:, 0] * cg[:, 1] + weight[:, 1] * cg[:, 0],
+                    weight[:, 1] * cg[:, 1],
+                ],
                 axis=-1,
             )
         else:
@@ -193,9 +201,7 @@ def nozzle_xy(q: np.ndarray, nozzle_z_m: float) -> np.ndarray:
 def nozzle_xy_jacobian(q: np.ndarray, nozzle_z_m: float) -> np.ndarray:
     """d(X, Y)/dq, shape (n, 2, 4)."""
     w, x, y, z = q.T
-    jac = np.stack(
-        [np.stack([y, z, w, x], axis=-1), np.stack([-x, -w, z, y], axis=-1)], axis=1
-    )
+    jac = np.stack([np.stack([y, z, w, x], axis=-1), np.stack([-x, -w, z, y], axis=-1)], axis=1)
     return 2.0 * nozzle_z_m * jac
 
 
@@ -316,7 +322,10 @@ def simulate(
     m = load_missile(missile)
     setup = Setup(m, units, inertia_rate_terms)
     names = ("alpha", "phase", "spin", "ignition_time", "thrust_scale")
-    values = [_check_number(n, v) for n, v in zip(names, (alpha, phase, spin, ignition_time, thrust_scale), strict=True)]
+    values = [
+        _check_number(n, v)
+        for n, v in zip(names, (alpha, phase, spin, ignition_time, thrust_scale), strict=True)
+    ]
     t_s = default_times() if t is None else np.asarray(t, float)
     if t_s.ndim != 1 or t_s.size == 0 or np.any(np.diff(t_s) <= 0) or not np.all(np.isfinite(t_s)):
         raise InputError("simulate", "t", "sample times must be finite and strictly increasing")
@@ -369,7 +378,9 @@ def run(
     return np.where((after >= 0)[:, None], out[np.maximum(after, 0)], z0)
 
 
-def state_derivative(setup: Setup, states: np.ndarray, t_s: np.ndarray, p: np.ndarray) -> np.ndarray:
+def state_derivative(
+    setup: Setup, states: np.ndarray, t_s: np.ndarray, p: np.ndarray
+) -> np.ndarray:
     """Model right-hand side at each sample, (n, 7); right-continuous at knots."""
     knots, coeffs = setup.segments()
     segment = coeffs[np.searchsorted(knots, t_s - p[2], side="right")]

@@ -72,7 +72,9 @@ class Track:
         return units.length_factor(self.length_unit)
 
 
-def _parse_header(names: list[str], source: str, line: int) -> tuple[dict[str, int], dict[str, str]]:
+def _parse_header(
+    names: list[str], source: str, line: int
+) -> tuple[dict[str, int], dict[str, str]]:
     index: dict[str, int] = {}
     unit_of: dict[str, str] = {}
     for i, raw in enumerate(names):
@@ -85,14 +87,20 @@ def _parse_header(names: list[str], source: str, line: int) -> tuple[dict[str, i
     missing = [c for c in ("t", "x", "y") if c not in index]
     if missing:
         raise InputError(
-            source, f"line {line}",
+            source,
+            f"line {line}",
             f"header lacks column(s) {', '.join(missing)} (need t, x, y; got {', '.join(names)})",
         )
-    for name, allowed, default in (("t", TIME_UNITS, "s"), ("x", LENGTH_UNITS, "in"), ("y", LENGTH_UNITS, "in")):
+    for name, allowed, default in (
+        ("t", TIME_UNITS, "s"),
+        ("x", LENGTH_UNITS, "in"),
+        ("y", LENGTH_UNITS, "in"),
+    ):
         unit = unit_of[name] or default
         if unit not in allowed:
             raise InputError(
-                source, f"line {line}",
+                source,
+                f"line {line}",
                 f"unknown unit [{unit}] for column {name} (use {', '.join(allowed)})",
             )
         unit_of[name] = unit
@@ -107,7 +115,9 @@ def parse_track(text: str, source: str = "<memory>") -> Track:
         text = text[1:]
     lines = text.splitlines()
     start = 0
-    while start < len(lines) and (not lines[start].strip() or lines[start].lstrip().startswith("#")):
+    while start < len(lines) and (
+        not lines[start].strip() or lines[start].lstrip().startswith("#")
+    ):
         start += 1
     if start == len(lines):
         raise InputError(source, None, "no header row (expected e.g. 't [s],x [in],y [in]')")
@@ -119,7 +129,9 @@ def parse_track(text: str, source: str = "<memory>") -> Track:
     except ValueError:
         numeric_header = False
     if numeric_header:
-        raise InputError(source, f"line {start + 1}", "no header row (expected e.g. 't [s],x [in],y [in]')")
+        raise InputError(
+            source, f"line {start + 1}", "no header row (expected e.g. 't [s],x [in],y [in]')"
+        )
     index, unit_of = _parse_header(header, source, start + 1)
     extra = {n: i for n, i in index.items() if n not in ("t", "x", "y")}
 
@@ -145,9 +157,14 @@ def parse_track(text: str, source: str = "<memory>") -> Track:
         if not math.isfinite(t_val):
             raise InputError(source, where, f"t is {t_text} (must be finite)")
         if t_list and t_val <= t_list[-1]:
-            raise InputError(source, where, f"t = {t_text} does not increase (t must strictly increase)")
+            raise InputError(
+                source, where, f"t = {t_text} does not increase (t must strictly increase)"
+            )
         x_text, y_text = cell("x"), cell("y")
-        xy = [_number(v, source, where, n) if v else math.nan for v, n in ((x_text, "x"), (y_text, "y"))]
+        xy = [
+            _number(v, source, where, n) if v else math.nan
+            for v, n in ((x_text, "x"), (y_text, "y"))
+        ]
         if any(math.isinf(v) for v in xy):
             raise InputError(source, where, "x or y is infinite")
         if any(math.isnan(v) for v in xy):
@@ -164,7 +181,9 @@ def parse_track(text: str, source: str = "<memory>") -> Track:
             try:
                 extra_lists[name].append(float(text_value) if text_value else math.nan)
             except ValueError:
-                raise InputError(source, where, f"{name} = {text_value!r} is not a number") from None
+                raise InputError(
+                    source, where, f"{name} = {text_value!r} is not a number"
+                ) from None
 
     t = np.array(t_list)
     x = np.array(x_list)
@@ -236,7 +255,9 @@ def read_track(path: str | Path) -> Track:
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise InputError(source, None, f"not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+        raise InputError(
+            source, None, f"not UTF-8 text ({exc.reason} at byte {exc.start})"
+        ) from None
     return parse_track(text, source)
 
 
