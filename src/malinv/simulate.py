@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import _compiled, units
+from . import _compiled, model, units
 from .errors import InputError
 from .missile import Missile, load_missile
 
@@ -425,3 +425,56 @@ def nutation_rates(states: np.ndarray, x_dot: np.ndarray) -> tuple[np.ndarray, n
     theta_dot = s_dot * axis[:, 2] - s * n_dot[:, 2]
     theta_ddot = s_ddot * axis[:, 2] - s * n_ddot[:, 2]
     return theta_dot, theta_ddot
+
+
+def nozzle_track(
+    setup: Setup,
+    alpha: float,
+    phase: float,
+    spin: float,
+    t_s: np.ndarray,
+    ignition_time: float = 0.0,
+    thrust_scale: float = 1.0,
+    jacobian: bool = False,
+    h_max: float | None = None,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Nozzle X, Y (m) at ``t_s`` and, optionally, their exact sensitivities.
+
+    Parameters
+    ----------
+    setup
+        Missile and model options.
+    alpha, phase
+        Malalignment angle and thrust phase, rad.
+    spin
+        Initial spin, rev/s.
+    t_s
+        Sample times, s, strictly increasing.
+    ignition_time
+        s on the track clock.
+    thrust_scale
+        Factor on the thrust curve.
+    jacobian
+        Also return d(X, Y)/d(alpha, phase, spin, ignition_time, thrust_scale),
+        propagated through the integrator as the derivative of the discrete solution.
+
+    Returns
+    -------
+    xy
+        (n, 2), m.
+    jac
+        (n, 2, 5) in m per (rad, rad, rev/s, s, 1), or None.
+    """
+    x0 = initial_state(spin)
+    p = np.array([alpha, phase, ignition_time, thrust_scale])
+    if not jacobian:
+        states = run(setup, x0, p, t_s, h_max)
+        return nozzle_xy(states[:, :4], setup.missile.nozzle_z_m), None
+    sens0 = np.zeros((model.N_STATE, model.N_SENS))
+    sens0[6, model.SENS_NAMES.index("spin")] = TWO_PI
+    z = run(setup, x0, p, t_s, h_max, sens0=sens0)
+    q = z[:, :4]
+    sens = z[:, model.N_STATE :].reshape(len(t_s), model.N_SENS, model.N_STATE)
+    dq = sens[:, :, :4].transpose(0, 2, 1)  # (n, 4, 5)
+    jac = np.einsum("nij,njk->nik", nozzle_xy_jacobian(q, setup.missile.nozzle_z_m), dq)
+    return nozzle_xy(q, setup.missile.nozzle_z_m), jac

@@ -1,0 +1,116 @@
+"""`malinv simulate` from the command line."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from malinv import simulate
+from malinv.cli import main
+from malinv.track import read_track
+from malinv.units import INCH_M
+
+
+def test_simulate_writes_a_track_that_reads_back(tmp_path, capsys):
+    out = tmp_path / "track.csv"
+    code = main(
+        [
+            "simulate",
+            "--alpha",
+            "0.003",
+            "--spin",
+            "5",
+            "--phase",
+            "0.4",
+            "--t-end",
+            "0.5",
+            "--rate",
+            "200",
+            "-o",
+            str(out),
+            "--json",
+        ]
+    )
+    assert code == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["n_samples"] == 101 and summary["missile"] == "report-typical"
+    assert summary["parameters"]["spin"] == {"value": 5.0, "unit": "rev/s"}
+    lines = out.read_text().splitlines()
+    assert lines[2] == "t [s],x [in],y [in]" and lines[0].startswith("# malinv simulate")
+    track = read_track(out)
+    expected = simulate("report-typical", 0.003, 0.4, 5.0, t=track.t)
+    assert np.abs(track.x - expected.x).max() < 1e-9 * INCH_M * 10
+    assert summary["max_radius"]["value"] == pytest.approx(
+        np.hypot(expected.x, expected.y).max() / INCH_M, rel=1e-9
+    )
+
+
+def test_noise_is_seeded(tmp_path):
+    paths = [tmp_path / f"{k}.csv" for k in range(3)]
+    for path, seed in zip(paths, (7, 7, 8), strict=True):
+        assert (
+            main(
+                [
+                    "simulate",
+                    "--alpha",
+                    "0.001",
+                    "--noise",
+                    "0.02",
+                    "--seed",
+                    str(seed),
+                    "--length-unit",
+                    "mm",
+                    "-o",
+                    str(path),
+                ]
+            )
+            == 0
+        )
+    a, b, c = (read_track(p) for p in paths)
+    assert np.array_equal(a.x, b.x) and not np.array_equal(a.x, c.x)
+    clean = simulate("report-typical", 0.001, t=a.t)
+    residual = np.concatenate([a.x - clean.x, a.y - clean.y]) / 0.001  # mm
+    assert residual.std() == pytest.approx(0.02, rel=0.05)
+    assert a.length_unit == "mm"
+
+
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["--alpha", "abc"], "--alpha"),
+        (["--alpha", "0.001", "--rate", "-5"], "--rate"),
+        (["--alpha", "0.001", "--noise", "-1"], "--noise"),
+        (["--alpha", "0.001", "--t-end", "nan"], "--t-end"),
+        (["--alpha", "0.001", "--missile", "nowhere.toml"], "nowhere.toml"),
+        (["--alpha", "0.001", "--units", "imperial"], "--units"),
+    ],
+)
+def test_bad_values_exit_2_with_one_line(tmp_path, capsys, argv, needle):
+    out = tmp_path / "never.csv"
+    assert main(["simulate", *argv, "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and err.count("\n") == 1
+    assert not out.exists()
+
+
+def test_console_script_has_no_traceback(tmp_path):
+    out = tmp_path / "x.csv"
+    proc = subprocess.run(
+        [sys.executable, "-m", "malinv.cli", "simulate", "--alpha", "x", "-o", str(out)],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr and proc.stderr.count("\n") == 1
+    assert not out.exists()
+
+
+def test_existing_output_survives_a_failed_run(tmp_path, capsys):
+    out = tmp_path / "keep.csv"
+    out.write_text("precious")
+    assert main(["simulate", "--alpha", "0.001", "--rate", "0", "-o", str(out)]) == 2
+    assert out.read_text() == "precious"

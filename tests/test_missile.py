@@ -1,0 +1,173 @@
+"""Missile files: the bundled report missiles, the format, RASP import, bad input."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from malinv import InputError, load_missile, read_eng
+from malinv.missile import Table
+from malinv.units import INCH_M, LBF_N, SLUG_KG, UnitError, parse_unit
+
+BUNDLED = Path(__file__).parents[1] / "src" / "malinv" / "missiles" / "report-typical.toml"
+
+
+def test_bundled_missiles_load_from_anywhere(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    typical = load_missile("report-typical")
+    square = load_missile("report-square-wave")
+    assert typical.law == "proportional" and square.law == "constant"
+    assert typical.nozzle_z_m == pytest.approx(-135 * INCH_M)
+    assert typical.thrust_arm_m == pytest.approx(135 * INCH_M)
+
+
+def test_report_typical_matches_the_report_equations(typical):
+    """Eqs. 48-52 (thrust, with its jumps), 61-68 (mass properties)."""
+    thrust = typical.thrust_n
+    for t, lb in [
+        (0.02, 6000.0),
+        (0.3, 18333.33 * 0.3 + 14000),
+        (0.8, 26000.0),
+        (0.92, -520000 * 0.92 + 494000),
+        (1.1, 0.0),
+    ]:
+        assert thrust(t)[0] == pytest.approx(lb * LBF_N, rel=1e-12)
+    left, right = thrust.limits(0.05)
+    assert left == pytest.approx(15000 * LBF_N) and right == pytest.approx(14916.6665 * LBF_N)
+    left, right = thrust.limits(0.65)
+    assert left == pytest.approx(25916.6645 * LBF_N) and right == pytest.approx(26000 * LBF_N)
+    slug_in2 = SLUG_KG * INCH_M**2
+    assert typical.transverse_inertia_kg_m2(0.5)[0] == pytest.approx(
+        (-22428.59 * 0.5 + 39196.92) * slug_in2, rel=1e-12
+    )
+    assert typical.roll_inertia_kg_m2(2.0)[0] == pytest.approx(29.2717 * slug_in2, rel=1e-12)
+    assert typical.weight_n(0.5)[0] == pytest.approx((-87.589 * 0.5 + 250.19) * LBF_N)
+    poly = np.array(typical.static_moment_poly_n_m) / (LBF_N * INCH_M)
+    np.testing.assert_allclose(poly, [-15391.2, 8966.3, -1252.619])
+
+
+def test_slug_in2_unit_gives_exactly_twelve():
+    """1 in-lbf / 1 slug-in^2 = 12 rad/s^2 with exact factors (REPORT-NOTES)."""
+    torque, _ = parse_unit("lbf*in")
+    inertia, _ = parse_unit("slug*in^2")
+    assert torque / inertia == pytest.approx(12.0, rel=1e-15)
+
+
+def test_unit_parser():
+    assert parse_unit("ft/s^2")[0] == pytest.approx(0.3048)
+    assert parse_unit("kg m^2")[1] == (1, 2, 0)
+    assert parse_unit("slug-ft^2")[0] == pytest.approx(SLUG_KG * 0.3048**2)
+    with pytest.raises(UnitError):
+        parse_unit("furlong")
+
+
+def test_table_jump_and_zero_outside():
+    table = Table(np.array([0.0, 1.0, 1.0, 2.0]), np.array([0.0, 1.0, 3.0, 3.0]), hold=False)
+    assert table.limits(1.0) == (1.0, 3.0)
+    assert table.limits(2.0) == (3.0, 0.0)
+    assert table.limits(0.0) == (0.0, 0.0)
+    np.testing.assert_allclose(table(np.array([0.5, 1.5, 5.0])), [0.5, 3.0, 0.0])
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "m.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "field"),
+    [
+        ('thrust_arm = { value = 135.0, unit = "in" }\n', "", "geometry.thrust_arm"),
+        (
+            'unit = "slug*in^2" }\ntransverse',
+            'unit = "slug*furlong^2" }\ntransverse',
+            "mass_properties.roll_inertia.unit",
+        ),
+        ("[0.0, 0.05, 0.05, 0.65", "[0.0, 0.05, 0.04, 0.65", "thrust.time.values[2]"),
+        (
+            "[39196.92, 17889.7595]",
+            "[-39196.92, 17889.7595]",
+            "mass_properties.transverse_inertia.values[0]",
+        ),
+        ("[250.19, 166.98045]", "[250.19, -1.0]", "mass_properties.weight.values[1]"),
+        ("[250.19, 166.98045]", "[nan, 166.98045]", "mass_properties.weight.values[0]"),
+        ("[250.19, 166.98045]", "[250.19]", "mass_properties.weight.values"),
+        ('law = "proportional"', 'law = "sometimes"', "malalignment.law"),
+        (
+            'nozzle_z = { value = -135.0, unit = "in" }',
+            'nozzle_z = { value = "far", unit = "in" }',
+            "geometry.nozzle_z.value",
+        ),
+    ],
+)
+def test_bad_missile_files_name_the_field(tmp_path, old, new, field):
+    text = BUNDLED.read_text()
+    assert old in text
+    path = _write(tmp_path, text.replace(old, new, 1))
+    with pytest.raises(InputError) as info:
+        load_missile(str(path))
+    message = str(info.value)
+    assert str(path) in message and field in message
+    assert "\n" not in message
+
+
+def test_a_missing_section_is_named(tmp_path):
+    text = BUNDLED.read_text()
+    start = text.index("[mass_properties]")
+    end = text.index("[environment]")
+    path = _write(tmp_path, text[:start] + text[end:])
+    with pytest.raises(InputError, match=r"mass_properties\.time: missing field"):
+        load_missile(str(path))
+
+
+def test_not_toml(tmp_path):
+    with pytest.raises(InputError, match="not valid TOML"):
+        load_missile(str(_write(tmp_path, "this is = = not toml")))
+
+
+def test_unknown_name():
+    with pytest.raises(InputError, match="no such missile file"):
+        load_missile("report-atypical")
+
+
+ENG = """; a small motor
+M1000 98 732 0 4.5 8.2 Test
+0.1 800.0
+0.5 1200.0
+1.0 900.0
+1.2 0.0
+"""
+
+
+def test_rasp_file_imports(tmp_path):
+    eng = tmp_path / "motor.eng"
+    eng.write_text(ENG)
+    thrust = read_eng(eng)
+    np.testing.assert_allclose(thrust.time_s, [0.0, 0.1, 0.5, 1.0, 1.2])
+    np.testing.assert_allclose(thrust(np.array([0.05, 0.3])), [400.0, 1000.0])
+    text = BUNDLED.read_text()
+    start, end = text.index("[thrust]"), text.index("[malalignment]")
+    toml = text[:start] + '[thrust]\neng = "motor.eng"\n\n' + text[end:]
+    missile = load_missile(str(_write(tmp_path, toml)))
+    assert missile.thrust_n(0.3)[0] == pytest.approx(1000.0)
+
+
+@pytest.mark.parametrize(
+    ("body", "where"),
+    [
+        ("; only a comment\n", "no RASP header"),
+        ("M1000 98 732\n0.1 800\n", "line 1"),
+        ("M1000 98 732 0 4.5 8.2 Test\n0.1 abc\n", "line 2"),
+        ("M1000 98 732 0 4.5 8.2 Test\n0.2 800\n0.1 900\n", "line 3"),
+        ("M1000 98 732 0 4.5 8.2 Test\n0.1 -5\n", "line 2"),
+    ],
+)
+def test_bad_rasp_files(tmp_path, body, where):
+    eng = tmp_path / "bad.eng"
+    eng.write_text(body)
+    with pytest.raises(InputError) as info:
+        read_eng(eng)
+    assert where in str(info.value) and str(eng) in str(info.value)
