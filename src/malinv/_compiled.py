@@ -22,7 +22,7 @@ import casadi as ca
 
 from . import model
 
-CHUNK = 256  # integrator steps per call of a compiled chunk function
+CHUNK = 128  # integrator steps per call of a compiled chunk function
 NAMES = ("chunk", "chunk_sens", "rhs")
 _FLAGS = ("-O1", "-fPIC", "-shared")
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -64,6 +65,14 @@ class Setup:
     def segments(self) -> tuple[np.ndarray, np.ndarray]:
         """Knots (table time, s) and the model's coefficients on each interval.
 
+        Computed once per Setup (see ``_segments``).
+        """
+        return self._segments
+
+    @cached_property
+    def _segments(self) -> tuple[np.ndarray, np.ndarray]:
+        """Knots (table time, s) and the model's coefficients on each interval.
+
         Returns ``knots`` (k,) and ``coeffs`` (k + 1, 11): row i holds interval i
         (before knot 0, between knots i-1 and i, after the last) as
         ``(T0, T1, W0, W1, S0, S1, S2, Ir0, Ir1, It0, It1)`` (see
@@ -102,7 +111,10 @@ class Setup:
             static = np.tile(poly, (len(mid), 1))
             for bound, rows in ((t_lo, mid < t_lo), (t_hi, mid > t_hi)):
                 static[rows] = [np.polyval(poly[::-1], bound), 0.0, 0.0]
-        return knots, np.hstack([thrust, weight, static, roll, trans])
+        coeffs = np.hstack([thrust, weight, static, roll, trans])
+        knots.flags.writeable = False  # cached: shared by every caller
+        coeffs.flags.writeable = False
+        return knots, coeffs
 
 
 def initial_state(spin_rev_s: float) -> np.ndarray:
