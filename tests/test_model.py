@@ -156,3 +156,12 @@ def test_samples_before_start_are_at_rest(typical):
     result = simulate(typical, 3e-3, spin=5.0, t=np.array([-0.2, -0.1, 0.0, 0.1]))
     assert np.all(result.x[:3] == 0) and np.all(result.y[:3] == 0)
     assert result.x[3] != 0
+
+
+def test_ideal_and_general_compiled_models_agree(typical):
+    """The ideal-stand variant (zero damping, friction and offset folded away) and
+    the general model give the same track."""
+    nearly_ideal = typical.with_options(transverse_damping_n_m_s=1e-300)
+    a = simulate(typical, 3e-3, 0.2, 5.0)
+    b = simulate(nearly_ideal, 3e-3, 0.2, 5.0)
+    assert np.abs(a.x - b.x).max() < 1e-14 and np.abs(a.y - b.y).max() < 1e-14

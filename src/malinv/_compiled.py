@@ -23,7 +23,8 @@ import casadi as ca
 from . import model
 
 CHUNK = 128  # integrator steps per call of a compiled chunk function
-NAMES = ("chunk", "chunk_sens", "rhs")
+BASE_NAMES = ("chunk", "chunk_sens", "rhs")
+NAMES = BASE_NAMES + tuple(f"{name}_ideal" for name in BASE_NAMES)
 _FLAGS = ("-O1", "-fPIC", "-shared")
 
 
@@ -37,12 +38,15 @@ def cache_dir() -> Path:
 
 
 def _symbolic() -> dict[str, ca.Function]:
-    step, step_sens, rhs = model.build_functions()
-    return {
-        "chunk": step.mapaccum("chunk", CHUNK),
-        "chunk_sens": step_sens.mapaccum("chunk_sens", CHUNK),
-        "rhs": rhs,
-    }
+    out: dict[str, ca.Function] = {}
+    for suffix, ideal in (("", False), ("_ideal", True)):
+        step, step_sens, rhs = model.build_functions(ideal)
+        out["chunk" + suffix] = step.mapaccum("chunk" + suffix, CHUNK)
+        out["chunk_sens" + suffix] = step_sens.mapaccum("chunk_sens" + suffix, CHUNK)
+        out["rhs" + suffix] = ca.Function(
+            "rhs" + suffix, rhs.sx_in(), rhs.call(rhs.sx_in()), rhs.name_in(), rhs.name_out()
+        )
+    return out
 
 
 def _library_path() -> Path:
@@ -81,7 +85,9 @@ def functions() -> dict[str, ca.Function]:
     -------
     dict
         ``chunk``: ``(x0, p, c, D) -> X`` over ``CHUNK`` steps;
-        ``chunk_sens``: the same with sensitivities; ``rhs``: ``(x, t, p, c, d)``.
+        ``chunk_sens``: the same with sensitivities; ``rhs``: ``(x, t, p, c, d)``;
+        and each with the suffix ``_ideal`` for constants that pass
+        :func:`malinv.model.is_ideal`.
     """
     if os.environ.get("MALINV_NO_COMPILE"):
         return _symbolic()

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import tomllib
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from importlib import resources
 from pathlib import Path
 
@@ -131,6 +132,56 @@ class Missile:
             self.transverse_inertia_kg_m2,
         )
         return np.unique(np.concatenate([[0.0]] + [tb.time_s for tb in tables]))
+
+    def segments(self) -> tuple[np.ndarray, np.ndarray]:
+        """Knots (table time, s) and the model's coefficients on each interval.
+
+        Returns ``knots`` (k,) and ``coeffs`` (k + 1, 11): row i holds interval i
+        (before knot 0, between knots i-1 and i, after the last) as
+        ``(T0, T1, W0, W1, S0, S1, S2, Ir0, Ir1, It0, It1)`` in SI (see
+        :mod:`malinv.model`): thrust, weight and inertias linear in table time, the
+        static moment ``W z_cg`` quadratic. Computed once per missile; read-only.
+        """
+        return self._segments
+
+    @cached_property
+    def _segments(self) -> tuple[np.ndarray, np.ndarray]:
+        knots = self.knots_s()
+        tables = (
+            self.thrust_n,
+            self.weight_n,
+            self.cg_z_m,
+            self.roll_inertia_kg_m2,
+            self.transverse_inertia_kg_m2,
+        )
+        lin = np.zeros((len(knots) + 1, len(tables), 2))
+        for j, table in enumerate(tables):
+            lim = np.array([table.limits(k) for k in knots])
+            slope = (lim[1:, 0] - lim[:-1, 1]) / np.diff(knots)
+            lin[0, j, 0], lin[-1, j, 0] = lim[0, 0], lim[-1, 1]
+            lin[1:-1, j] = np.stack([lim[:-1, 1] - slope * knots[:-1], slope], axis=-1)
+        thrust, weight, cg, roll, trans = (lin[:, j] for j in range(len(tables)))
+        if self.static_moment_poly_n_m is None:
+            static = np.stack(
+                [
+                    weight[:, 0] * cg[:, 0],
+                    weight[:, 0] * cg[:, 1] + weight[:, 1] * cg[:, 0],
+                    weight[:, 1] * cg[:, 1],
+                ],
+                axis=-1,
+            )
+        else:
+            poly = np.zeros(3)
+            poly[: len(self.static_moment_poly_n_m)] = self.static_moment_poly_n_m
+            t_lo, t_hi = self.weight_n.time_s[0], self.weight_n.time_s[-1]
+            mid = np.concatenate([[t_lo - 1.0], 0.5 * (knots[1:] + knots[:-1]), [t_hi + 1.0]])
+            static = np.tile(poly, (len(mid), 1))
+            for bound, rows in ((t_lo, mid < t_lo), (t_hi, mid > t_hi)):
+                static[rows] = [np.polyval(poly[::-1], bound), 0.0, 0.0]
+        coeffs = np.hstack([thrust, weight, static, roll, trans])
+        knots.flags.writeable = False  # cached: shared by every caller
+        coeffs.flags.writeable = False
+        return knots, coeffs
 
     def with_options(self, **changes: object) -> Missile:
         """A copy with some fields changed, e.g. ``cg_offset_m=(0.001, 0.0)``."""

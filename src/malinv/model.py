@@ -87,7 +87,7 @@ def _inv3_sym(m: ca.SX) -> ca.SX:
         ca.horzcat(c01, c11, c12),
         ca.horzcat(c02, c12, c22),
     )
-    return adj / det
+    return adj * (1 / det)
 
 
 def inertia_and_loads(tau: ca.SX, seg: ca.SX, c: ca.SX) -> tuple[ca.SX, ...]:
@@ -156,7 +156,10 @@ def rhs(x: ca.SX, tau: ca.SX, p: ca.SX, c: ca.SX, seg: ca.SX) -> ca.SX:
         - k_rate * (inertia_rate @ w)
         - _cross(w, inertia @ w)
     )
-    w_dot = _inv3_sym(inertia) @ torque
+    if all(inertia[i, j].is_zero() for i in range(3) for j in range(3) if i != j):
+        w_dot = torque * (1 / ca.diag(inertia))  # ideal stand: no products of inertia
+    else:
+        w_dot = _inv3_sym(inertia) @ torque
 
     q_dot = 0.5 * ca.vertcat(
         -q[1] * w[0] - q[2] * w[1] - q[3] * w[2],
@@ -167,52 +170,101 @@ def rhs(x: ca.SX, tau: ca.SX, p: ca.SX, c: ca.SX, seg: ca.SX) -> ca.SX:
     return ca.vertcat(q_dot, w_dot)
 
 
-def rk_step(x: ca.SX, p: ca.SX, c: ca.SX, d: ca.SX) -> ca.SX:
-    """One step of the 8th-order Dormand-Prince scheme over the step in ``d``."""
+def rk_step(x: ca.SX, p: ca.SX, c: ca.SX, d: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """One step of the 8th-order Dormand-Prince scheme over the step in ``d``.
+
+    Returns the state at the end of the step and the 7 x 7 coefficients ``F`` of the
+    7th-order continuous extension: with ``s`` the fraction of the step,
+    ``x(s) = x + F0 s + (1-s)(F1 s + s (F2 (1-s) + ...))`` evaluated as in
+    :func:`malinv.simulate.interpolate`.
+    """
     t_ign = p[2]
     tau0 = d[0] + (d[1] - 1) * t_ign
     h = d[2] + d[3] * t_ign
     seg = d[4:]
-    stages: list[ca.SX] = []
-    for i in range(len(_tableau.C)):
+
+    def stage(c_i: float, row: tuple, stages: list[ca.SX]) -> ca.SX:
         xi = x
-        for j, a_ij in _tableau.A[i]:
+        for j, a_ij in row:
             xi = xi + (h * a_ij) * stages[j]
-        stages.append(rhs(xi, tau0 + _tableau.C[i] * h, p, c, seg))
+        return rhs(xi, tau0 + c_i * h, p, c, seg)
+
+    stages: list[ca.SX] = []
+    for c_i, row in zip(_tableau.C, _tableau.A, strict=True):
+        stages.append(stage(c_i, row, stages))
     increment = 0
     for b_i, k_i in zip(_tableau.B, stages, strict=True):
         if b_i != 0.0:
             increment = increment + b_i * k_i
-    return x + h * increment
+    x_next = x + h * increment
+
+    stages.append(rhs(x_next, tau0 + h, p, c, seg))  # f at the end of the step
+    for c_i, row in zip(_tableau.C_EXTRA, _tableau.A_EXTRA, strict=True):
+        stages.append(stage(c_i, row, stages))
+    delta = x_next - x
+    f_old, f_new = stages[0], stages[12]
+    coeffs = [delta, h * f_old - delta, 2 * delta - h * (f_new + f_old)]
+    for row in _tableau.D:
+        acc = 0
+        for j, d_rj in row:
+            acc = acc + d_rj * stages[j]
+        coeffs.append(h * acc)
+    return x_next, ca.horzcat(*coeffs)
 
 
-def build_functions() -> list[ca.Function]:
+# Constants that are zero for an ideal stand (no pivot damping or friction, no CG
+# offset). The "ideal" variant of the functions is built with them as literal zeros,
+# so CasADi folds their terms away: the same equations, about half the operations.
+IDEAL_ZERO = (5, 6, 7, 9, 10)
+
+
+def is_ideal(c: object) -> bool:
+    """Whether the constants ``c`` have every ``IDEAL_ZERO`` entry at zero."""
+    return all(float(c[i]) == 0.0 for i in IDEAL_ZERO)  # type: ignore[index]
+
+
+def build_functions(ideal: bool = False) -> list[ca.Function]:
     """CasADi functions of the model: the step, its sensitivity step, the rhs.
 
-    - ``step(x, p, c, d) -> x_next``
-    - ``step_sens(z, p, c, d) -> z_next`` with ``z = [x; vec(S)]``, S the 7 x 5
-      sensitivity of x to (alpha, phase, spin, t_ign, thrust_scale), propagated as the
-      exact derivative of the discrete step.
+    With ``ideal`` the constants in ``IDEAL_ZERO`` are taken as zero (the inputs stay,
+    unused), which makes a smaller, faster function for the common case.
+
+    - ``step(x, p, c, d) -> (x_next, vec(F))``, F the dense-output coefficients;
+    - ``step_sens(z, p, c, d) -> (z_next, [vec(F); vec(dF)])`` with
+      ``z = [x; vec(S)]``, S the 7 x 5 sensitivity of x to (alpha, phase, spin, t_ign,
+      thrust_scale), propagated as the exact derivative of the discrete step, and dF
+      (49 x 5) the derivative of F along the same directions;
     - ``rhs(x, t, p, c, d) -> x_dot`` at track time t (for derived outputs).
     """
     x = ca.SX.sym("x", N_STATE)
     p = ca.SX.sym("p", N_PARAM)
-    c = ca.SX.sym("c", N_CONST)
+    c_in = ca.SX.sym("c", N_CONST)
     d = ca.SX.sym("d", N_STEP_DATA)
-    x_next = rk_step(x, p, c, d)
-    step = ca.Function("step", [x, p, c, d], [x_next], ["x", "p", "c", "d"], ["x_next"])
+    c = ca.vertcat(*[0 if ideal and i in IDEAL_ZERO else c_in[i] for i in range(N_CONST)])
+    x_next, dense = rk_step(x, p, c, d)
+    step = ca.Function(
+        "step", [x, p, c_in, d], [x_next, ca.vec(dense)], ["x", "p", "c", "d"], ["x_next", "F"]
+    )
 
     sens = ca.SX.sym("S", N_STATE, N_SENS)
     seed_p = ca.SX.zeros(N_PARAM, N_SENS)
     for i_param, i_sens in _PARAM_TO_SENS:
         seed_p[i_param, i_sens] = 1
-    sens_next = ca.jtimes(x_next, ca.vertcat(x, p), ca.vertcat(sens, seed_p))
+    seeds = ca.vertcat(sens, seed_p)
+    sens_next = ca.jtimes(x_next, ca.vertcat(x, p), seeds)
+    dense_sens = ca.jtimes(ca.vec(dense), ca.vertcat(x, p), seeds)
     z = ca.vertcat(x, ca.vec(sens))
     z_next = ca.vertcat(x_next, ca.vec(sens_next))
-    step_sens = ca.Function("step_sens", [z, p, c, d], [z_next], ["z", "p", "c", "d"], ["z_next"])
+    step_sens = ca.Function(
+        "step_sens",
+        [z, p, c_in, d],
+        [z_next, ca.vertcat(ca.vec(dense), ca.vec(dense_sens))],
+        ["z", "p", "c", "d"],
+        ["z_next", "F"],
+    )
 
     t = ca.SX.sym("t")
     tau = t - p[2]
     x_dot = rhs(x, tau, p, c, d[4:])
-    rhs_fn = ca.Function("rhs", [x, t, p, c, d], [x_dot], ["x", "t", "p", "c", "d"], ["x_dot"])
+    rhs_fn = ca.Function("rhs", [x, t, p, c_in, d], [x_dot], ["x", "t", "p", "c", "d"], ["x_dot"])
     return [step, step_sens, rhs_fn]

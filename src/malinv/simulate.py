@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from functools import cached_property
 
 import numpy as np
 
@@ -20,8 +19,8 @@ from .missile import Missile, load_missile
 
 UNIT_SYSTEMS = ("consistent", "report")
 REPORT_MOMENT_FACTOR = units.INCH_M / units.FOOT_M  # in-lb / slug-in^2 taken as rad/s^2
-DEFAULT_H_MAX_S = 1e-3
-MAX_ROTATION_PER_STEP_RAD = 0.1
+DEFAULT_H_MAX_S = 0.01
+MAX_ROTATION_PER_STEP_RAD = 0.2
 TWO_PI = 2.0 * math.pi
 
 
@@ -63,63 +62,37 @@ class Setup:
         )
 
     def segments(self) -> tuple[np.ndarray, np.ndarray]:
-        """Knots (table time, s) and the model's coefficients on each interval.
-
-        Computed once per Setup (see ``_segments``).
-        """
-        return self._segments
-
-    @cached_property
-    def _segments(self) -> tuple[np.ndarray, np.ndarray]:
-        """Knots (table time, s) and the model's coefficients on each interval.
-
-        Returns ``knots`` (k,) and ``coeffs`` (k + 1, 11): row i holds interval i
-        (before knot 0, between knots i-1 and i, after the last) as
-        ``(T0, T1, W0, W1, S0, S1, S2, Ir0, Ir1, It0, It1)`` (see
-        :mod:`malinv.model`).
-        """
-        m = self.missile
-        knots = m.knots_s()
-        tables = (
-            m.thrust_n,
-            m.weight_n,
-            m.cg_z_m,
-            m.roll_inertia_kg_m2,
-            m.transverse_inertia_kg_m2,
-        )
-        lin = np.zeros((len(knots) + 1, len(tables), 2))
-        for j, table in enumerate(tables):
-            lim = np.array([table.limits(k) for k in knots])
-            slope = (lim[1:, 0] - lim[:-1, 1]) / np.diff(knots)
-            lin[0, j, 0], lin[-1, j, 0] = lim[0, 0], lim[-1, 1]
-            lin[1:-1, j] = np.stack([lim[:-1, 1] - slope * knots[:-1], slope], axis=-1)
-        thrust, weight, cg, roll, trans = (lin[:, j] for j in range(len(tables)))
-        if m.static_moment_poly_n_m is None:
-            static = np.stack(
-                [
-                    weight[:, 0] * cg[:, 0],
-                    weight[:, 0] * cg[:, 1] + weight[:, 1] * cg[:, 0],
-                    weight[:, 1] * cg[:, 1],
-                ],
-                axis=-1,
-            )
-        else:
-            poly = np.zeros(3)
-            poly[: len(m.static_moment_poly_n_m)] = m.static_moment_poly_n_m
-            t_lo, t_hi = m.weight_n.time_s[0], m.weight_n.time_s[-1]
-            mid = np.concatenate([[t_lo - 1.0], 0.5 * (knots[1:] + knots[:-1]), [t_hi + 1.0]])
-            static = np.tile(poly, (len(mid), 1))
-            for bound, rows in ((t_lo, mid < t_lo), (t_hi, mid > t_hi)):
-                static[rows] = [np.polyval(poly[::-1], bound), 0.0, 0.0]
-        coeffs = np.hstack([thrust, weight, static, roll, trans])
-        knots.flags.writeable = False  # cached: shared by every caller
-        coeffs.flags.writeable = False
-        return knots, coeffs
+        """The missile's knots and per-interval coefficients (:meth:`Missile.segments`)."""
+        return self.missile.segments()
 
 
 def initial_state(spin_rev_s: float) -> np.ndarray:
     """Hanging straight down, at rest but for the spin (rev/s)."""
     return np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, TWO_PI * spin_rev_s])
+
+
+@dataclass(frozen=True)
+class Grid:
+    """Integration steps and where each sample falls among them.
+
+    Attributes
+    ----------
+    data
+        (N_STEP_DATA, n_steps) per-step data for the model.
+    step
+        For each sample, the step it falls in (-1: at or before the start, where the
+        initial state holds).
+    frac
+        The sample's fraction of that step, in [0, 1].
+    dfrac_dign
+        d(frac)/d(ignition_time), 1/s: nonzero where the step's ends move with the
+        thrust knots.
+    """
+
+    data: np.ndarray
+    step: np.ndarray
+    frac: np.ndarray
+    dfrac_dign: np.ndarray
 
 
 def build_grid(
@@ -129,29 +102,24 @@ def build_grid(
     coeffs: np.ndarray,
     h_max_s: float,
     t0_s: float = 0.0,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Integration steps from ``t0_s`` through the sample times ``t_s``.
+) -> Grid:
+    """Integration steps from ``t0_s`` to the last sample time.
 
-    Returns
-    -------
-    data
-        (N_STEP_DATA, n_steps) per-step data for the model.
-    after_step
-        For each sample, the index of the step that ends on it (-1: the initial state,
-        for samples at or before ``t0_s``).
+    The steps split at every thrust or mass-property knot (table time plus the
+    ignition time) and are at most ``h_max_s`` long; the samples fall between them
+    and are reported through the scheme's dense output.
     """
-    later = t_s > t0_s
+    t_end = float(t_s[-1])
     knot_t = knots_s + ignition_time_s
-    inside = (knot_t > t0_s) & (knot_t < (t_s[-1] if later.any() else t0_s))
-    # Fixed points: (u, v, is_sample), at time u + v * t_ign.
-    u = np.concatenate([[t0_s], t_s[later], knots_s[inside]])
-    v = np.concatenate([[0.0], np.zeros(later.sum()), np.ones(inside.sum())])
-    is_sample = np.concatenate([[False], np.ones(later.sum(), bool), np.zeros(inside.sum(), bool)])
+    inside = (knot_t > t0_s) & (knot_t < t_end)
+    # Fixed points (u, v) at time u + v * t_ign: the start, the knots, the end.
+    u = np.concatenate([[t0_s], knots_s[inside], [t_end]])
+    v = np.concatenate([[0.0], np.ones(inside.sum()), [0.0]])
+    if t_end <= t0_s:
+        u, v = u[:1], v[:1]
     order = np.argsort(u + v * ignition_time_s, kind="stable")
-    u, v, is_sample = u[order], v[order], is_sample[order]
-    value = u + v * ignition_time_s
-
-    gaps = np.diff(value)
+    u, v = u[order], v[order]
+    gaps = np.diff(u + v * ignition_time_s)
     n_sub = np.maximum(1, np.ceil(gaps / h_max_s - 1e-9)).astype(int)
     first = np.repeat(np.arange(len(gaps)), n_sub)
     offset = np.arange(n_sub.sum()) - np.repeat(np.cumsum(n_sub) - n_sub, n_sub)
@@ -161,14 +129,23 @@ def build_grid(
     t_v = v[first] + frac * dv[first]
     h_u = du[first] / n_sub[first]
     h_v = dv[first] / n_sub[first]
-    mid_tau = t_u + (t_v - 1.0) * ignition_time_s + 0.5 * (h_u + h_v * ignition_time_s)
+    start = t_u + t_v * ignition_time_s
+    h = h_u + h_v * ignition_time_s
+    mid_tau = start + 0.5 * h - ignition_time_s
     segment = coeffs[np.searchsorted(knots_s, mid_tau, side="right")]
     data = np.vstack([t_u, t_v, h_u, h_v, segment.T])
 
-    step_end = np.cumsum(n_sub) - 1  # step ending on fixed point i + 1
-    after_step = np.full(len(t_s), -1)
-    after_step[later] = step_end[is_sample[1:]]
-    return data, after_step
+    after = t_s > t0_s
+    if len(start) == 0:
+        after[:] = False
+    step = np.where(after, np.clip(np.searchsorted(start, t_s, side="right") - 1, 0, None), -1)
+    i = np.maximum(step, 0)
+    if len(start) == 0:
+        return Grid(data, step, np.zeros(len(t_s)), np.zeros(len(t_s)))
+    h_i = np.where(after, h[i], 1.0)
+    sample_frac = np.where(after, np.clip((t_s - start[i]) / h_i, 0.0, 1.0), 0.0)
+    dfrac = np.where(after, -(t_v[i] + sample_frac * h_v[i]) / h_i, 0.0)
+    return Grid(data, step, sample_frac, dfrac)
 
 
 def integrate(
@@ -177,14 +154,21 @@ def integrate(
     c: np.ndarray,
     data: np.ndarray,
     sens0: np.ndarray | None = None,
-) -> np.ndarray:
+) -> tuple[np.ndarray, np.ndarray]:
     """Run the compiled chunks over all steps.
 
-    Returns the states after each step, (n_steps, 7), or with ``sens0`` (7, 5) the
-    augmented states (n_steps, 7 + 35): state, then the sensitivity matrix in
-    column-major order.
+    Returns
+    -------
+    ends
+        The state after each step, (n_steps, 7), or with ``sens0`` (7, 5) the
+        augmented state (n_steps, 7 + 35): state, then the sensitivity matrix in
+        column-major order.
+    dense
+        The dense-output coefficients of each step, (n_steps, 49) or, with
+        sensitivities, (n_steps, 49 + 245) (see :func:`malinv.model.build_functions`).
     """
     fns = _compiled.functions()
+    suffix = "_ideal" if model.is_ideal(c) else ""
     chunk = _compiled.CHUNK
     n = data.shape[1]
     n_pad = -n % chunk
@@ -193,15 +177,50 @@ def integrate(
         pad[2:4] = 0.0  # zero-length steps: the state stays put
         data = np.hstack([data, pad])
     if sens0 is None:
-        fn, z = fns["chunk"], np.asarray(x0, float)
+        fn, z0 = fns["chunk" + suffix], np.asarray(x0, float)
     else:
-        fn, z = fns["chunk_sens"], np.concatenate([x0, sens0.ravel(order="F")])
-    out = np.empty((data.shape[1], z.size))
-    for start in range(0, data.shape[1], chunk):
-        block = fn(z, p, c, data[:, start : start + chunk]).full()
-        out[start : start + chunk] = block.T
-        z = block[:, -1]
-    return out[:n]
+        fn, z0 = fns["chunk_sens" + suffix], np.concatenate([x0, sens0.ravel(order="F")])
+    # Evaluate on our own contiguous buffers (row-major (steps, k) arrays hold the
+    # column-major (k, steps) CasADi matrices): no conversions, no copies.
+    steps = np.ascontiguousarray(data.T)
+    params = np.ascontiguousarray(np.tile(np.asarray(p, float), (chunk, 1)))
+    consts = np.ascontiguousarray(np.tile(np.asarray(c, float), (chunk, 1)))
+    ends = np.empty((steps.shape[0], z0.size))
+    dense = np.empty((steps.shape[0], fn.size1_out(1)))
+    buffer, evaluate = fn.buffer()
+    buffer.set_arg(1, memoryview(params))
+    buffer.set_arg(2, memoryview(consts))
+    z = z0
+    for begin in range(0, steps.shape[0], chunk):
+        block = slice(begin, begin + chunk)
+        buffer.set_arg(0, memoryview(z))
+        buffer.set_arg(3, memoryview(steps[block]))
+        buffer.set_res(0, memoryview(ends[block]))
+        buffer.set_res(1, memoryview(dense[block]))
+        evaluate()
+        if buffer.ret() != 0:
+            raise FloatingPointError("the compiled model failed to evaluate")
+        z = ends[begin + chunk - 1]
+    return ends[:n], dense[:n]
+
+
+def interpolate(coeffs: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The dense-output polynomial and its derivative at step fractions ``s``.
+
+    ``coeffs`` is (n, 7, ...): F0..F6 of each sample's step; returns the increment
+    over the step's start state and its derivative in ``s`` (per unit fraction),
+    each (n, ...).
+    """
+    shape = (-1,) + (1,) * (coeffs.ndim - 2)
+    s = s.reshape(shape)
+    value = np.zeros_like(coeffs[:, 0])
+    slope = np.zeros_like(value)
+    for k, f in enumerate(coeffs.transpose(1, 0, *range(2, coeffs.ndim))[::-1]):
+        value = value + f
+        factor, dfactor = (s, 1.0) if k % 2 == 0 else (1.0 - s, -1.0)
+        slope = slope * factor + value * dfactor
+        value = value * factor
+    return value, slope
 
 
 def nozzle_xy(q: np.ndarray, nozzle_z_m: float) -> np.ndarray:
@@ -325,7 +344,8 @@ def simulate(
     inertia_rate_terms
         Include the report's dI/dt terms (eqs. 14-16).
     h_max
-        Largest integration step, s; default 1 ms, or less at high spin.
+        Largest integration step, s; default 10 ms, or less at high spin (the
+        body turns at most 0.2 rad a step).
 
     Returns
     -------
@@ -361,7 +381,7 @@ def simulate(
 
 
 def step_limit(x0: np.ndarray, h_max: float | None) -> float:
-    """Largest step: ``h_max``, or 1 ms capped so the body turns < 0.1 rad a step."""
+    """Largest step: ``h_max``, or 10 ms capped so the body turns < 0.2 rad a step."""
     if h_max is not None:
         return float(h_max)
     rate = float(np.linalg.norm(x0[4:7]))
@@ -379,15 +399,33 @@ def run(
 ) -> np.ndarray:
     """States (or augmented states with ``sens0``) at the sample times ``t_s``.
 
-    Samples at or before ``t0_s`` get the initial state.
+    Samples at or before ``t0_s`` get the initial state. Between steps the states
+    come from the 7th-order dense output; with ``sens0`` the sensitivities are the
+    exact derivatives of those interpolated states (including the motion of the
+    steps with the ignition time).
     """
     knots, coeffs = setup.segments()
-    data, after = build_grid(t_s, p[2], knots, coeffs, step_limit(x0, h_max), t0_s)
+    grid = build_grid(t_s, p[2], knots, coeffs, step_limit(x0, h_max), t0_s)
     z0 = np.asarray(x0, float) if sens0 is None else np.concatenate([x0, sens0.ravel(order="F")])
-    if data.shape[1] == 0:
-        return np.tile(z0, (len(t_s), 1))
-    out = integrate(x0, p, setup.constants(), data, sens0)
-    return np.where((after >= 0)[:, None], out[np.maximum(after, 0)], z0)
+    out = np.tile(z0, (len(t_s), 1))
+    later = grid.step >= 0
+    if grid.data.shape[1] == 0 or not later.any():
+        return out
+    ends, dense = integrate(x0, p, setup.constants(), grid.data, sens0)
+    step = grid.step[later]
+    starts = np.vstack([z0, ends])[step]  # state at the start of each sample's step
+    n_x = model.N_STATE
+    f_x = dense[step, : n_x * n_x].reshape(-1, n_x, n_x)
+    dx, dx_ds = interpolate(f_x, grid.frac[later])
+    out[later, :n_x] = starts[:, :n_x] + dx
+    if sens0 is not None:
+        f_s = dense[step, n_x * n_x :].reshape(-1, model.N_SENS, n_x, n_x).transpose(0, 2, 1, 3)
+        d_sens, _ = interpolate(f_s, grid.frac[later])  # (n, 5, 7)
+        d_sens[:, model.SENS_NAMES.index("ignition_time")] += (
+            dx_ds * grid.dfrac_dign[later][:, None]
+        )
+        out[later, n_x:] = starts[:, n_x:] + d_sens.reshape(len(step), -1)
+    return out
 
 
 def state_derivative(
@@ -397,8 +435,10 @@ def state_derivative(
     knots, coeffs = setup.segments()
     segment = coeffs[np.searchsorted(knots, t_s - p[2], side="right")]
     data = np.hstack([np.zeros((len(t_s), 4)), segment]).T
-    rhs = _compiled.functions()["rhs"].map(len(t_s))
-    return rhs(states.T, t_s[None, :], p, setup.constants(), data).full().T
+    c = setup.constants()
+    name = "rhs_ideal" if model.is_ideal(c) else "rhs"
+    rhs = _compiled.functions()[name].map(len(t_s))
+    return rhs(states.T, t_s[None, :], p, c, data).full().T
 
 
 def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
