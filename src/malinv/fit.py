@@ -1,0 +1,647 @@
+"""Estimate the malalignment from a nozzle track: nonlinear least squares, no guess needed.
+
+The pipeline:
+
+1. **Start from the data** (:func:`initial_guesses`). Two exact symmetries of the
+   axisymmetric, vertically hanging missile make a cheap global search possible:
+   the thrust phase only rotates the whole track about the vertical, and a later
+   ignition only delays it (the body has rolled ``2 pi spin t_ign`` by then). For a
+   trial spin one simulation gives, through a complex linear least-squares fit, the
+   best alpha, phase (and offset) at once, and interpolation gives every ignition
+   time. Trial spins come from the spectrum of the track's velocity and a window
+   around zero, or, if that explains the data poorly, from a scan over +-20 rev/s.
+2. **Multi-start** a Gauss-Newton / Levenberg-Marquardt fit (scipy ``least_squares``
+   with the exact CasADi Jacobian) from the best few trial spins on a decimated track,
+   then polish the best on the full track.
+3. **Uncertainty** (:mod:`malinv.uncertainty`): noise sigma from the residuals,
+   covariance from the Gauss-Newton information matrix, 95% intervals, correlations,
+   an interval corrected for correlated residuals (Newey-West), and identifiability.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import model
+from .errors import ComputationError, InputError
+from .missile import Missile, load_missile
+from .simulate import TWO_PI, Setup, nozzle_track
+from .track import Track, read_track
+
+PARAMETERS = ("alpha", "phase", "spin", "ignition_time", "offset_x", "offset_y", "thrust_scale")
+DEFAULT_FREE = ("alpha", "phase", "spin")
+DEFAULT_VALUES = {
+    "alpha": 0.0,
+    "phase": 0.0,
+    "spin": 0.0,
+    "ignition_time": 0.0,
+    "offset_x": 0.0,
+    "offset_y": 0.0,
+    "thrust_scale": 1.0,
+}
+ALIASES = {"offset": ("offset_x", "offset_y")}
+LOSSES = ("linear", "soft_l1", "huber")
+SCAN_WINDOW_REV_S = 1.5
+SCAN_STEP_REV_S = 0.2
+FULL_SCAN_REV_S = 20.0
+MAX_SPIN_REV_S = 50.0
+POOR_FIT_CHI2 = 1.2
+N_STARTS = 3
+SCAN_SAMPLES = 300
+
+
+def unit_of(name: str, length_unit: str) -> str:
+    """Unit in which parameter ``name`` is reported."""
+    return {
+        "alpha": "rad",
+        "phase": "rad",
+        "spin": "rev/s",
+        "ignition_time": "s",
+        "thrust_scale": "1",
+    }.get(name, length_unit)
+
+
+def _expand(names: list[str] | tuple[str, ...], where: str) -> list[str]:
+    out: list[str] = []
+    for name in names:
+        name = name.strip()
+        if not name:
+            continue
+        for item in ALIASES.get(name, (name,)):
+            if item not in PARAMETERS:
+                raise InputError(
+                    "command line" if where.startswith("--") else "fit",
+                    where,
+                    f"unknown parameter {name!r} (parameters: {', '.join(PARAMETERS)}, offset)",
+                )
+            if item not in out:
+                out.append(item)
+    return out
+
+
+def parse_fix(text: str) -> dict[str, float]:
+    """Parse ``NAME=VALUE,...`` (``--fix``); ``offset=V`` fixes both offsets."""
+    fixed: dict[str, float] = {}
+    for item in filter(None, (part.strip() for part in text.split(","))):
+        name, sep, value = item.partition("=")
+        if not sep:
+            raise InputError("command line", "--fix", f"expected NAME=VALUE, got {item!r}")
+        try:
+            number = float(value)
+        except ValueError:
+            raise InputError(
+                "command line", "--fix", f"{name.strip()}: {value!r} is not a number"
+            ) from None
+        if not math.isfinite(number):
+            raise InputError("command line", "--fix", f"{name.strip()}: {value!r} is not finite")
+        for key in _expand([name], "--fix"):
+            fixed[key] = number
+    return fixed
+
+
+class _Problem:
+    """Residuals and Jacobian of the track fit in the free parameters.
+
+    Lengths are in metres inside; the residual vector is ``[x_model - x; y_model - y]``.
+    Each evaluation computes residuals and the Jacobian together (one integration
+    with sensitivities) and caches them, since the solver asks for both at a point.
+    """
+
+    def __init__(
+        self,
+        setup: Setup,
+        t_s: np.ndarray,
+        x_m: np.ndarray,
+        y_m: np.ndarray,
+        free: list[str],
+        values: dict[str, float],
+        h_max: float | None = None,
+        engine=nozzle_track,
+        coarse: bool = False,
+        exact_jacobian: bool = True,
+    ) -> None:
+        self.setup = setup
+        self.engine = engine
+        self.coarse = coarse
+        self.exact_jacobian = exact_jacobian
+        self.t = t_s
+        self.data = np.concatenate([x_m, y_m])
+        self.free = free
+        self.values = dict(values)
+        self.h_max = h_max
+        self._key: bytes | None = None
+        self._cache: tuple[np.ndarray, np.ndarray] | None = None
+        self.n_eval = 0
+
+    def track(self, values: dict[str, float], t_s: np.ndarray | None = None) -> np.ndarray:
+        """Model nozzle X, Y (m, without offsets) for parameter ``values``."""
+        v = values
+        xy, _ = self.engine(
+            self.setup,
+            v["alpha"],
+            v["phase"],
+            v["spin"],
+            self.t if t_s is None else t_s,
+            v["ignition_time"],
+            v["thrust_scale"],
+            h_max=self.h_max,
+        )
+        return xy
+
+    def subset(self, index: np.ndarray, coarse: bool = True) -> _Problem:
+        """The same problem on the samples ``index`` (solved to looser tolerances)."""
+        n = len(self.t)
+        return _Problem(
+            self.setup,
+            self.t[index],
+            self.data[:n][index],
+            self.data[n:][index],
+            self.free,
+            self.values,
+            self.h_max,
+            self.engine,
+            coarse,
+        )
+
+    def full(self, vector: np.ndarray) -> dict[str, float]:
+        values = dict(self.values)
+        values.update(zip(self.free, (float(v) for v in vector), strict=True))
+        return values
+
+    def evaluate(self, vector: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if not self.exact_jacobian:
+            residual = self.residual_only(vector)
+            return residual, _forward_difference(self.residual_only, vector, residual)
+        key = np.asarray(vector, float).tobytes()
+        if key == self._key and self._cache is not None:
+            return self._cache
+        v = self.full(vector)
+        xy, jac5 = nozzle_track(
+            self.setup,
+            v["alpha"],
+            v["phase"],
+            v["spin"],
+            self.t,
+            v["ignition_time"],
+            v["thrust_scale"],
+            jacobian=True,
+            h_max=self.h_max,
+        )
+        self.n_eval += 1
+        n = len(self.t)
+        model_xy = np.concatenate([xy[:, 0] + v["offset_x"], xy[:, 1] + v["offset_y"]])
+        residual = model_xy - self.data
+        jac = np.zeros((2 * n, len(self.free)))
+        for k, name in enumerate(self.free):
+            if name == "offset_x":
+                jac[:n, k] = 1.0
+            elif name == "offset_y":
+                jac[n:, k] = 1.0
+            else:
+                column = model.SENS_NAMES.index(name)
+                jac[:n, k] = jac5[:, 0, column]
+                jac[n:, k] = jac5[:, 1, column]
+        if not np.all(np.isfinite(residual)) or not np.all(np.isfinite(jac)):
+            raise FloatingPointError("model evaluation is not finite")
+        self._key, self._cache = key, (residual, jac)
+        return residual, jac
+
+    def residual_only(self, vector: np.ndarray) -> np.ndarray:
+        """Residuals from one plain integration (no sensitivities)."""
+        v = self.full(vector)
+        xy = self.track(v)
+        self.n_eval += 1
+        model_xy = np.concatenate([xy[:, 0] + v["offset_x"], xy[:, 1] + v["offset_y"]])
+        return model_xy - self.data
+
+    def residual(self, vector: np.ndarray) -> np.ndarray:
+        if not self.exact_jacobian:
+            return self.residual_only(vector)
+        return self.evaluate(vector)[0]
+
+    def jacobian(self, vector: np.ndarray) -> np.ndarray:
+        return self.evaluate(vector)[1]
+
+
+def _forward_difference(fun, vector: np.ndarray, f0: np.ndarray) -> np.ndarray:
+    """Forward-difference Jacobian (for engines without sensitivities)."""
+    jac = np.empty((f0.size, len(vector)))
+    for k, value in enumerate(vector):
+        step = 1.5e-8 * max(abs(value), 1e-3 if k else 1e-6)
+        shifted = np.array(vector, float)
+        shifted[k] += step
+        jac[:, k] = (fun(shifted) - f0) / step
+    return jac
+
+
+def canonical(values: dict[str, float], phase_free: bool = True) -> dict[str, float]:
+    """alpha >= 0 and phase in (-pi, pi]: (alpha, phase) ~ (-alpha, phase + pi).
+
+    With the phase fixed, a negative alpha is kept (the fixed phase is not moved).
+    """
+    out = dict(values)
+    if out["alpha"] < 0 and phase_free:
+        out["alpha"] = -out["alpha"]
+        out["phase"] += math.pi
+    phase = math.remainder(out["phase"], TWO_PI)
+    out["phase"] = math.pi if phase == -math.pi else phase
+    return out
+
+
+def noise_from_differences(track_xy: np.ndarray) -> float:
+    """Noise sigma (m) from second differences, robustly (median absolute deviation).
+
+    For white noise of sigma s, the second difference has sigma s sqrt(6); a smooth
+    track sampled fast contributes little. Used for starting values and the robust
+    loss scale, not for the reported uncertainty.
+    """
+    d2 = np.diff(track_xy, n=2, axis=0).ravel()
+    mad = np.median(np.abs(d2 - np.median(d2)))
+    return float(1.4826 * mad / math.sqrt(6.0))
+
+
+def _spectral_spins(t: np.ndarray, z: np.ndarray, count: int = 2) -> list[float]:
+    """Signed frequencies (rev/s) of the strongest lines of the track's spiral.
+
+    The track z = x + i y is resampled uniformly, its drift (a degree-5 polynomial)
+    removed, and the strongest lines between 0.5 and ``MAX_SPIN_REV_S`` found in its
+    (zero-padded, Hann-windowed) spectrum. The sign tells the sense of rotation.
+    """
+    grid = np.linspace(t[0], t[-1], len(t))
+    zi = np.interp(grid, t, z.real) + 1j * np.interp(grid, t, z.imag)
+    dt = grid[1] - grid[0]
+    basis = np.vander(grid - grid.mean(), 6)
+    coef, *_ = np.linalg.lstsq(basis, zi, rcond=None)
+    wobble = zi - basis @ coef
+    n_fft = 16 * len(wobble)
+    spectrum = np.abs(np.fft.fft(wobble * np.hanning(len(wobble)), n_fft))
+    freq = np.fft.fftfreq(n_fft, dt)
+    spectrum[(np.abs(freq) < 0.5) | (np.abs(freq) > MAX_SPIN_REV_S)] = 0.0
+    peaks: list[float] = []
+    for _ in range(count):
+        k = int(np.argmax(spectrum))
+        if spectrum[k] <= 0:
+            break
+        peaks.append(float(freq[k]))
+        spectrum[np.abs(freq - freq[k]) < 1.0] = 0.0
+    return peaks
+
+
+@dataclass
+class _Candidate:
+    cost: float
+    values: dict[str, float]
+
+
+def _linear_fit(
+    zm: np.ndarray, target: np.ndarray, free_offset: bool, phase: float | None
+) -> tuple[complex, complex, float]:
+    """Least squares of ``target ~ gain * zm + offset`` in complex numbers.
+
+    ``gain`` is free in the complex plane, or real times ``exp(i phase)`` when the
+    phase is fixed; ``offset`` is fitted when ``free_offset``. Returns gain, offset
+    and the residual sum of squares.
+    """
+    base = [zm] if phase is None else [zm * np.exp(1j * phase)]
+    columns = [base[0], 1j * base[0]] if phase is None else base
+    if free_offset:
+        columns += [np.ones_like(zm), 1j * np.ones_like(zm)]
+    design = np.concatenate(
+        [np.stack([c.real for c in columns], 1), np.stack([c.imag for c in columns], 1)]
+    )
+    rhs = np.concatenate([target.real, target.imag])
+    coef, *_ = np.linalg.lstsq(design, rhs, rcond=None)
+    residual = rhs - design @ coef
+    if phase is None:
+        gain, rest = complex(coef[0], coef[1]), coef[2:]
+    else:
+        gain, rest = complex(coef[0]) * np.exp(1j * phase), coef[1:]
+    offset = complex(rest[0], rest[1]) if free_offset else 0j
+    return gain, offset, float(residual @ residual)
+
+
+def _profile_scan(
+    problem: _Problem,
+    spins: np.ndarray,
+    ignition_grid: np.ndarray,
+    base_alpha: float = 1e-3,
+) -> list[_Candidate]:
+    """Best alpha, phase (and offset) for each trial spin and ignition time.
+
+    Uses the two symmetries described in the module docstring (ignition times
+    >= 0); returns one candidate per trial spin, with its best ignition time.
+    """
+    v0 = problem.values
+    t = problem.t
+    n = len(t)
+    free_offset = "offset_x" in problem.free or "offset_y" in problem.free
+    target = problem.data[:n] + 1j * problem.data[n:]
+    if not free_offset:
+        target = target - (v0["offset_x"] + 1j * v0["offset_y"])
+    phase = None if "phase" in problem.free else v0["phase"]
+    one_ignition = len(ignition_grid) == 1
+    if one_ignition:
+        grid = t
+    else:
+        dtau = 0.002
+        grid = np.arange(0, int((t[-1] - ignition_grid.min()) / dtau) + 3) * dtau
+    out: list[_Candidate] = []
+    for spin in spins:
+        trial = dict(v0, alpha=base_alpha, phase=0.0, spin=float(spin))
+        trial["ignition_time"] = float(ignition_grid[0]) if one_ignition else 0.0
+        xy = problem.track(trial, grid)
+        z_base = xy[:, 0] + 1j * xy[:, 1]
+        best: _Candidate | None = None
+        for t_ign in ignition_grid:
+            if one_ignition:
+                zm = z_base
+            else:
+                shifted = t - t_ign
+                zm = np.interp(shifted, grid, z_base.real, left=0.0) + 1j * np.interp(
+                    shifted, grid, z_base.imag, left=0.0
+                )
+                zm = zm * np.exp(1j * TWO_PI * spin * t_ign)
+            gain, offset, cost = _linear_fit(zm, target, free_offset, phase)
+            if best is None or cost < best.cost:
+                values = dict(v0, spin=float(spin), ignition_time=float(t_ign))
+                if phase is None:
+                    values.update(alpha=abs(gain) * base_alpha, phase=float(np.angle(gain)))
+                else:
+                    values.update(alpha=(gain * np.exp(-1j * phase)).real * base_alpha)
+                if free_offset:
+                    values.update(offset_x=offset.real, offset_y=offset.imag)
+                if "alpha" not in problem.free:
+                    values["alpha"] = v0["alpha"]
+                best = _Candidate(cost, values)
+        assert best is not None
+        out.append(best)
+    return out
+
+
+def _ignition_grid(problem: _Problem, sigma: float) -> np.ndarray:
+    """Trial ignition times: a window before the first clear motion of the nozzle."""
+    if "ignition_time" not in problem.free:
+        return np.array([problem.values["ignition_time"]])
+    t = problem.t
+    n = len(t)
+    z = problem.data[:n] + 1j * problem.data[n:]
+    start = z[: max(3, n // 50)].mean()
+    moved = np.flatnonzero(np.abs(z - start) > 8.0 * max(sigma, 1e-12))
+    onset = float(t[moved[0]]) if moved.size else float(t[-1])
+    lo = max(0.0, onset - 0.3)
+    return np.arange(lo, max(lo, onset) + 1e-9, 0.005)
+
+
+def _local_minima(cands: list[_Candidate], k: int) -> list[_Candidate]:
+    costs = np.array([c.cost for c in cands])
+    idx = [
+        i
+        for i in range(len(costs))
+        if (i == 0 or costs[i] <= costs[i - 1])
+        and (i == len(costs) - 1 or costs[i] <= costs[i + 1])
+    ]
+    idx.sort(key=lambda i: costs[i])
+    return [cands[i] for i in idx[:k]]
+
+
+def trial_spins(problem: _Problem, wide: bool = False) -> np.ndarray:
+    """Trial spins (rev/s): windows around 0 and the spectral lines, or +-20 rev/s."""
+    if "spin" not in problem.free:
+        return np.array([problem.values["spin"]])
+    if wide:
+        return np.arange(-FULL_SCAN_REV_S, FULL_SCAN_REV_S + 1e-9, SCAN_STEP_REV_S)
+    n = len(problem.t)
+    peaks = _spectral_spins(problem.t, problem.data[:n] + 1j * problem.data[n:])
+    windows = [
+        np.arange(c - SCAN_WINDOW_REV_S, c + SCAN_WINDOW_REV_S + 1e-9, SCAN_STEP_REV_S)
+        for c in (0.0, *peaks)
+    ]
+    return np.unique(np.round(np.concatenate(windows) / SCAN_STEP_REV_S) * SCAN_STEP_REV_S)
+
+
+def initial_guesses(
+    problem: _Problem, n_starts: int = N_STARTS, wide: bool = False
+) -> list[dict[str, float]]:
+    """Starting points from the data alone (see the module docstring).
+
+    Parameters
+    ----------
+    problem
+        The fit problem (a decimated track is enough).
+    n_starts
+        How many of the best local minima of the spin profile to return.
+    wide
+        Scan +-20 rev/s instead of the windows around zero and the spectral lines.
+    """
+    n = len(problem.t)
+    sigma = noise_from_differences(np.stack([problem.data[:n], problem.data[n:]], axis=1))
+    spins = trial_spins(problem, wide)
+    cands = _profile_scan(problem, spins, _ignition_grid(problem, sigma))
+    return [c.values for c in _local_minima(cands, n_starts)]
+
+
+def _solve(problem: _Problem, start: dict[str, float], loss: str, f_scale: float):
+    from scipy.optimize import least_squares
+
+    x0 = np.array([start[name] for name in problem.free])
+    tol = 1e-8 if problem.coarse else 1e-12
+    method = "lm" if loss == "linear" else "trf"
+    kwargs = {} if loss == "linear" else {"loss": loss, "f_scale": f_scale}
+    jac = problem.jacobian if problem.exact_jacobian else "2-point"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return least_squares(
+            problem.residual,
+            x0,
+            jac=problem.jacobian,
+            method=method,
+            x_scale="jac",
+            xtol=tol,
+            ftol=tol,
+            gtol=tol,
+            max_nfev=200,
+            **kwargs,
+        )
+
+
+@dataclass
+class FitOptions:
+    """Options of :func:`fit` that rarely need changing.
+
+    Attributes
+    ----------
+    n_starts
+        Local fits started from the best trial spins.
+    hac
+        Also compute intervals corrected for correlated residuals (Newey-West).
+    h_max
+        Largest integration step, s (default: the model's choice).
+    """
+
+    n_starts: int = N_STARTS
+    hac: bool = True
+    h_max: float | None = None
+    extra: dict[str, object] = field(default_factory=dict)
+
+
+def _decimated(problem: _Problem, target: int) -> _Problem:
+    step = max(1, len(problem.t) // target)
+    return problem.subset(np.arange(0, len(problem.t), step))
+
+
+def _best_local(coarse: _Problem, starts: list[dict[str, float]], loss: str, f_scale: float):
+    best = None
+    for start in starts:
+        try:
+            sol = _solve(coarse, start, loss, f_scale)
+        except FloatingPointError:
+            continue
+        if best is None or sol.cost < best.cost:
+            best = sol
+    return best
+
+
+def search(problem: _Problem, loss: str, f_scale: float, n_starts: int, sigma_d: float):
+    """Global search: profile scan, local fits on a decimated track, best of them.
+
+    If the best local fit leaves residuals well above the noise (mean square
+    residual over ``POOR_FIT_CHI2`` times the difference-based noise variance), the
+    scan is widened to +-20 rev/s and the better of the two answers kept.
+
+    Returns the best solver result on the decimated problem, the decimated
+    problem, and the number of starts tried.
+    """
+    coarse = _decimated(problem, SCAN_SAMPLES)
+    starts = initial_guesses(coarse, n_starts)
+    best = _best_local(coarse, starts, loss, f_scale)
+    n_tried = len(starts)
+    poor = best is None or (
+        2 * best.cost / len(coarse.data) > POOR_FIT_CHI2 * max(sigma_d, 1e-12) ** 2
+        and "spin" in problem.free
+    )
+    if poor:
+        wide = initial_guesses(coarse, n_starts, wide=True)
+        alt = _best_local(coarse, wide, loss, f_scale)
+        n_tried += len(wide)
+        if alt is not None and (best is None or alt.cost < best.cost):
+            best = alt
+    if best is None:
+        raise ComputationError("no starting point gave a finite model track")
+    return best, coarse, n_tried
+
+
+def fit(
+    track: Track | str | Path,
+    missile: Missile | str = "report-typical",
+    free: tuple[str, ...] | list[str] = (),
+    fixed: dict[str, float] | None = None,
+    loss: str = "linear",
+    units: str = "consistent",
+    inertia_rate_terms: bool = False,
+    options: FitOptions | None = None,
+):
+    """Fit the forward model to a nozzle track.
+
+    Parameters
+    ----------
+    track
+        A :class:`~malinv.track.Track` or a path to a track CSV.
+    missile
+        Missile (or bundled name / TOML path) that was fired.
+    free
+        Parameters to estimate besides the default alpha, phase and spin:
+        ``ignition_time``, ``offset`` (both ``offset_x`` and ``offset_y``),
+        ``thrust_scale``.
+    fixed
+        Parameters held at a value (removed from the free set), e.g.
+        ``{"spin": 5.0}``. Units: rad, rev/s, s, the track's length unit, 1.
+    loss
+        ``"linear"`` (least squares, the default: maximum likelihood for Gaussian
+        noise, with the intervals that go with it), ``"soft_l1"`` or ``"huber"``
+        (robust against camera glitches; their scale is set from the noise level).
+    units
+        ``"consistent"`` or ``"report"`` model arithmetic.
+    inertia_rate_terms
+        Include the report's dI/dt terms.
+    options
+        :class:`FitOptions`.
+
+    Returns
+    -------
+    FitResult
+        See :class:`malinv.result.FitResult`.
+
+    Raises
+    ------
+    InputError
+        Unknown parameter names, a bad loss, or a bad track.
+    ComputationError
+        If no start gives a finite fit.
+    """
+    from .result import build_result
+
+    opts = options or FitOptions()
+    tr = track if isinstance(track, Track) else read_track(track)
+    m = load_missile(missile)
+    if loss not in LOSSES:
+        raise InputError("fit", "loss", f"expected one of {', '.join(LOSSES)}, got {loss!r}")
+    fixed = dict(fixed or {})
+    fixed_names = _expand(list(fixed), "fixed")
+    fixed_si = {}
+    for key, value in fixed.items():
+        for name in _expand([key], "fixed"):
+            fixed_si[name] = value * (tr.length_factor if name.startswith("offset") else 1.0)
+    free_names = [
+        n for n in _expand(list(DEFAULT_FREE) + list(free), "free") if n not in fixed_names
+    ]
+    values = dict(DEFAULT_VALUES)
+    values.update(fixed_si)
+    setup = Setup(m, units, inertia_rate_terms)
+    problem = _Problem(setup, tr.t, tr.x, tr.y, free_names, values, opts.h_max)
+    if not free_names:
+        raise InputError("fit", "free", "every parameter is fixed: nothing to estimate")
+
+    sigma_d = noise_from_differences(np.stack([tr.x, tr.y], axis=1))
+    f_scale = 2.0 * max(sigma_d, 1e-12)
+    best, coarse, n_tried = search(problem, loss, f_scale, opts.n_starts, sigma_d)
+    start = coarse.full(best.x)
+    try:
+        final = _solve(problem, start, loss, f_scale)
+    except FloatingPointError as exc:
+        raise ComputationError(f"the fit diverged: {exc}") from None
+    values_hat = canonical(problem.full(final.x), "phase" in free_names)
+    return build_result(
+        problem=problem,
+        solution=final,
+        values=values_hat,
+        track=tr,
+        missile=m,
+        loss=loss,
+        hac=opts.hac,
+        n_starts=n_tried,
+        units=units,
+    )
+
+
+def run_fit_command(args: argparse.Namespace) -> int:
+    """``malinv fit``: parse the flags, fit, print, write."""
+    import json
+
+    from .fileio import atomic_write_text
+
+    free = _expand(args.free.split(","), "--free") if args.free else []
+    fixed = parse_fix(args.fix) if args.fix else {}
+    result = fit(args.track, missile=args.missile, free=free, fixed=fixed, loss=args.loss)
+    text = json.dumps(result.to_dict(), indent=1)
+    if args.plot:
+        result.plot(args.plot)
+    if args.output:
+        atomic_write_text(args.output, text + "\n")
+    print(text if args.json else result.report())
+    return 0

@@ -1,0 +1,82 @@
+"""Plain-text reports of fit results, readable at a glance."""
+
+from __future__ import annotations
+
+import math
+
+from .fit import PARAMETERS
+
+# Text display units: alpha in mrad reads better; the JSON stays in rad.
+_DISPLAY = {"alpha": (1e3, "mrad")}
+
+
+def _fmt(value: float, digits: int = 6) -> str:
+    return f"{value:.{digits}g}"
+
+
+def fit_report(result, correlation_threshold: float = 0.5) -> str:
+    """Text report of a :class:`~malinv.result.FitResult`.
+
+    Fit statistics, each parameter +/- its standard error with its unit and the
+    relative error in percent, the 95% interval (and the one corrected for
+    correlated residuals), correlations above ``correlation_threshold``, dropouts
+    and warnings.
+    """
+    r = result
+    lines = [
+        f"malinv fit of {r.source or 'a track'}: missile {r.missile}, {r.units} units, "
+        f"{r.loss} loss",
+        f"  {r.n_samples} samples, t = {r.t[0]:.4g} to {r.t[-1]:.4g} s, "
+        f"{r.n_dropouts} dropout{'s' if r.n_dropouts != 1 else ''} skipped",
+        f"  {'converged' if r.converged else 'NOT CONVERGED'} ({r.n_starts} starts, "
+        f"{r.n_evaluations} evaluations in the final fit); rms residual "
+        f"{_fmt(r.rms_residual, 4)} {r.length_unit}; noise sigma {_fmt(r.noise_sigma, 4)} "
+        f"{r.length_unit}",
+        "",
+        f"  {'parameter':<14} {'value':>12} {'stderr':>12}  {'unit':<6} {'rel.':>8}   "
+        f"{'95% interval':<27} {'95%, correlated residuals':<27}",
+    ]
+    for name in PARAMETERS:
+        est = r.parameters[name]
+        factor, unit = _DISPLAY.get(name, (1.0, est.unit))
+        value = est.value * factor
+        if not est.free:
+            lines.append(f"  {name:<14} {_fmt(value):>12} {'(fixed)':>12}  {unit:<6}")
+            continue
+        if not est.identifiable:
+            lines.append(
+                f"  {name:<14} {_fmt(value):>12} {'--':>12}  {unit:<6} {'':>8}   "
+                "not determined by these data"
+            )
+            continue
+        se = est.stderr * factor
+        rel = f"{100 * est.stderr / abs(est.value):.3g} %" if est.value else ""
+        lo, hi = (v * factor for v in est.ci95)
+        interval = f"[{_fmt(lo)}, {_fmt(hi)}]"
+        hac = ""
+        if est.ci95_hac is not None:
+            hlo, hhi = (v * factor for v in est.ci95_hac)
+            hac = f"[{_fmt(hlo)}, {_fmt(hhi)}]"
+        lines.append(
+            f"  {name:<14} {_fmt(value):>12} {'+/- ' + _fmt(se, 3):>12}  {unit:<6} {rel:>8}   "
+            f"{interval:<27} {hac:<27}"
+        )
+    phase = r.parameters["phase"]
+    if phase.free and phase.identifiable:
+        lines.append(f"  (phase = {math.degrees(phase.value):.2f} deg)")
+    corr = []
+    names = [n for n in r.names if r.parameters[n].identifiable]
+    for i, a in enumerate(names):
+        for b in names[i + 1 :]:
+            c = r.correlation[r.names.index(a), r.names.index(b)]
+            if abs(c) >= correlation_threshold:
+                corr.append(f"{a}-{b} {c:+.3f}")
+    lines.append("")
+    lines.append(
+        f"  correlations above {correlation_threshold:g}: " + (", ".join(corr) if corr else "none")
+    )
+    if r.hac_bandwidth is not None:
+        lines.append(f"  correlated-residual intervals: Newey-West, {r.hac_bandwidth} lags")
+    for text in r.warnings:
+        lines.append(f"  warning: {text}")
+    return "\n".join(lines)

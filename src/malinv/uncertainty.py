@@ -1,0 +1,169 @@
+"""Uncertainty of a least-squares fit: covariance, intervals, identifiability.
+
+- Noise sigma from the residuals: ``sqrt(RSS / (N - p))`` for the least-squares loss,
+  a median-absolute-deviation estimate for the robust losses.
+- Covariance from the Gauss-Newton information matrix: ``sigma^2 (J^T J)^-1``.
+- An interval corrected for correlated residuals: the Newey-West (Bartlett kernel)
+  sandwich ``B S B``, ``B = (J^T J)^-1``, ``S`` the long-run covariance of the
+  per-sample scores ``g_i = J_i^T r_i``, bandwidth by Andrews' AR(1) plug-in rule.
+- Identifiability: a free parameter is reported as not identifiable when the data
+  cannot determine it: its variance inflation from correlation with the other free
+  parameters is beyond ``MAX_VIF`` (it is fixed only in combination with them), or,
+  for the parameters that act only through the thrust moment (phase, spin,
+  ignition_time, thrust_scale), when alpha is not distinguishable from zero.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+MAX_VIF = 1e8
+THRUST_ONLY = ("phase", "spin", "ignition_time", "thrust_scale")
+
+
+@dataclass(frozen=True)
+class Uncertainty:
+    """Covariance and friends for the free parameters, in the solver's units."""
+
+    names: tuple[str, ...]
+    sigma: float
+    dof: int
+    covariance: np.ndarray
+    covariance_hac: np.ndarray | None
+    hac_bandwidth: int | None
+    t_quantile: float
+    identifiable: dict[str, bool]
+    confounded: tuple[tuple[str, ...], ...]
+
+    def stderr(self, hac: bool = False) -> np.ndarray:
+        """Standard errors (NaN where not identifiable)."""
+        cov = self.covariance_hac if hac else self.covariance
+        if cov is None:
+            return np.full(len(self.names), np.nan)
+        return np.sqrt(np.clip(np.diag(cov), 0.0, None))
+
+    def correlation(self) -> np.ndarray:
+        """Correlation matrix of the free parameters."""
+        se = np.sqrt(np.clip(np.diag(self.covariance), 1e-300, None))
+        corr = self.covariance / np.outer(se, se)
+        return np.clip(corr, -1.0, 1.0)
+
+
+def robust_sigma(residual: np.ndarray) -> float:
+    """1.4826 times the median absolute deviation."""
+    return float(1.4826 * np.median(np.abs(residual - np.median(residual))))
+
+
+def _pinv_scaled(jac: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(J^T J)^-1 through the SVD of the column-scaled J, and the column scales."""
+    scale = np.linalg.norm(jac, axis=0)
+    scale = np.where(scale > 0, scale, 1.0)
+    _, s, vt = np.linalg.svd(jac / scale, full_matrices=False)
+    keep = s > s[0] * 1e-13
+    inv = (vt[keep].T / s[keep] ** 2) @ vt[keep]
+    return inv / np.outer(scale, scale), scale
+
+
+def newey_west(jac: np.ndarray, residual: np.ndarray, n_samples: int) -> tuple[np.ndarray, int]:
+    """Newey-West sandwich covariance for residuals correlated in time.
+
+    ``jac`` and ``residual`` stack the x rows then the y rows of ``n_samples``
+    samples. Returns the covariance and the bandwidth (lags) used.
+    """
+    n, p = n_samples, jac.shape[1]
+    rx, ry = residual[:n], residual[n:]
+    scores = jac[:n] * rx[:, None] + jac[n:] * ry[:, None]
+    rho = 0.0
+    for r in (rx, ry):
+        denom = float(r[:-1] @ r[:-1])
+        if denom > 0:
+            rho += 0.5 * float(r[1:] @ r[:-1]) / denom
+    rho = min(max(rho, -0.97), 0.97)
+    a = 4 * rho**2 / ((1 - rho) ** 2 * (1 + rho) ** 2)
+    lags = int(min(n // 4, math.ceil(1.1447 * (a * n) ** (1 / 3))))
+    meat = scores.T @ scores
+    for lag in range(1, lags + 1):
+        gamma = scores[lag:].T @ scores[:-lag]
+        meat += (1 - lag / (lags + 1)) * (gamma + gamma.T)
+    bread, _ = _pinv_scaled(jac)
+    correction = 2 * n / max(2 * n - p, 1)
+    return correction * bread @ meat @ bread, lags
+
+
+def analyse(
+    names: list[str],
+    values: dict[str, float],
+    jac: np.ndarray,
+    residual: np.ndarray,
+    n_samples: int,
+    robust: bool,
+    hac: bool,
+) -> Uncertainty:
+    """Covariance, intervals and identifiability at the solution.
+
+    Parameters
+    ----------
+    names
+        Free parameters (columns of ``jac``).
+    values
+        All parameter values at the solution (SI).
+    jac
+        Jacobian of the residuals, (2 n, p), in m per parameter unit.
+    residual
+        Residuals, m (x rows then y rows).
+    n_samples
+        n.
+    robust
+        Use the robust (MAD) noise estimate.
+    hac
+        Also compute the Newey-West covariance.
+    """
+    from scipy.stats import t as student_t
+
+    n_res, p = jac.shape
+    dof = max(n_res - p, 1)
+    sigma = robust_sigma(residual) if robust else math.sqrt(float(residual @ residual) / dof)
+    inv, _ = _pinv_scaled(jac)
+    covariance = sigma**2 * inv
+
+    # Variance inflation: marginal variance over the variance with the others known.
+    info_diag = np.einsum("ij,ij->j", jac, jac)
+    vif = np.diag(inv) * info_diag
+    confounded_mask = vif > MAX_VIF
+    identifiable = {name: not confounded_mask[k] for k, name in enumerate(names)}
+    groups: list[tuple[str, ...]] = []
+    if confounded_mask.any():
+        corr = covariance / np.sqrt(np.outer(np.diag(covariance), np.diag(covariance)) + 1e-300)
+        seen: set[str] = set()
+        for k in np.flatnonzero(confounded_mask):
+            group = tuple(
+                names[j] for j in range(p) if confounded_mask[j] and abs(corr[k, j]) > 0.99
+            )
+            if group and group[0] not in seen:
+                groups.append(group)
+                seen.update(group)
+    if "alpha" in names:
+        k = names.index("alpha")
+        se_alpha = math.sqrt(max(covariance[k, k], 0.0))
+        quantile = float(student_t.ppf(0.975, dof))
+        if not (abs(values["alpha"]) > quantile * se_alpha) or values["alpha"] == 0.0:
+            for name in THRUST_ONLY:
+                if name in identifiable:
+                    identifiable[name] = False
+    # With a robust loss, outliers would dominate the scores: clip them at 3 sigma.
+    scored = np.clip(residual, -3 * sigma, 3 * sigma) if robust else residual
+    cov_hac, lags = newey_west(jac, scored, n_samples) if hac else (None, None)
+    return Uncertainty(
+        names=tuple(names),
+        sigma=sigma,
+        dof=dof,
+        covariance=covariance,
+        covariance_hac=cov_hac,
+        hac_bandwidth=lags,
+        t_quantile=float(student_t.ppf(0.975, dof)),
+        identifiable=identifiable,
+        confounded=tuple(groups),
+    )
