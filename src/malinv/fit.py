@@ -459,7 +459,7 @@ def _solve(problem: _Problem, start: dict[str, float], loss: str, f_scale: float
         return least_squares(
             problem.residual,
             x0,
-            jac=problem.jacobian,
+            jac=jac,
             method=method,
             x_scale="jac",
             xtol=tol,
