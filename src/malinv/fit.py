@@ -446,26 +446,54 @@ def initial_guesses(
     return [c.values for c in _local_minima(cands, n_starts)]
 
 
+def _bounds(problem: _Problem) -> tuple[np.ndarray, np.ndarray]:
+    """Physical bounds that keep the solver out of nonsense along flat directions.
+
+    |alpha| <= 0.2 rad, |spin| <= MAX_SPIN_REV_S, thrust_scale in [0.05, 20], the
+    ignition within a second of the track; phase and offsets are unbounded.
+    """
+    t = problem.t
+    limits = {
+        "alpha": (-0.2, 0.2),
+        "spin": (-MAX_SPIN_REV_S, MAX_SPIN_REV_S),
+        "thrust_scale": (0.05, 20.0),
+        "ignition_time": (float(t[0]) - 1.0, float(t[-1])),
+    }
+    lo = np.array([limits.get(n, (-np.inf, np.inf))[0] for n in problem.free])
+    hi = np.array([limits.get(n, (-np.inf, np.inf))[1] for n in problem.free])
+    return lo, hi
+
+
 def _solve(problem: _Problem, start: dict[str, float], loss: str, f_scale: float):
+    """Least squares from ``start``.
+
+    Levenberg-Marquardt (MINPACK) for the plain loss; if it leaves the physical
+    bounds (see :func:`_bounds`) or the model, or for a robust loss, the bounded
+    trust-region reflective method.
+    """
     from scipy.optimize import least_squares
 
-    x0 = np.array([start[name] for name in problem.free])
+    lo, hi = _bounds(problem)
+    x0 = np.clip(np.array([start[name] for name in problem.free]), lo, hi)
     tol = 1e-8 if problem.coarse else 1e-12
-    method = "lm" if loss == "linear" else "trf"
-    kwargs = {} if loss == "linear" else {"loss": loss, "f_scale": f_scale}
     jac = problem.jacobian if problem.exact_jacobian else "2-point"
+    common = {"jac": jac, "x_scale": "jac", "xtol": tol, "ftol": tol, "gtol": tol, "max_nfev": 100}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
+        if loss == "linear":
+            try:
+                sol = least_squares(problem.residual, x0, method="lm", **common)
+                if np.all(sol.x >= lo) and np.all(sol.x <= hi):
+                    return sol
+            except FloatingPointError:
+                pass
+        kwargs = {} if loss == "linear" else {"loss": loss, "f_scale": f_scale}
         return least_squares(
             problem.residual,
             x0,
-            jac=jac,
-            method=method,
-            x_scale="jac",
-            xtol=tol,
-            ftol=tol,
-            gtol=tol,
-            max_nfev=200,
+            bounds=(lo, hi),
+            method="trf",
+            **common,
             **kwargs,
         )
 

@@ -14,7 +14,7 @@ import numpy as np
 from .fit import PARAMETERS, unit_of
 from .missile import Missile
 from .track import Track
-from .uncertainty import Uncertainty, analyse
+from .uncertainty import Uncertainty, analyse, gauss_newton_decrement
 
 
 @dataclass(frozen=True)
@@ -80,7 +80,9 @@ class FitResult:
     n_samples, n_dropouts
         Samples used, and rows skipped as dropouts.
     converged
-        Whether the solver met its tolerances.
+        Whether the solver met its tolerances, or a Gauss-Newton step would lower
+        the residual sum of squares by less than 1e-4 sigma^2 (the fit sits at the
+        optimum, if need be anywhere along a flat valley of confounded parameters).
     missile
         Missile name.
     loss, units
@@ -255,7 +257,9 @@ def build_result(
         length_unit=track.length_unit,
         n_samples=n,
         n_dropouts=track.n_dropouts,
-        converged=bool(solution.status > 0),
+        converged=bool(
+            solution.status > 0 or gauss_newton_decrement(jac, residual) < 1e-4 * unc.sigma**2
+        ),
         missile=missile.name,
         loss=loss,
         units=units,
@@ -282,10 +286,18 @@ def _warnings(
     alpha = estimates["alpha"]
     weak = [n for n, e in estimates.items() if e.free and e.identifiable is False]
     for group in unc.confounded:
-        out.append(
+        text = (
             f"{' and '.join(group)} are determined only in combination (their correlation is "
             "1 to within the noise); fix all but one of them to estimate the rest."
         )
+        if set(group) == {"alpha", "thrust_scale"}:
+            i, j = unc.names.index("alpha"), unc.names.index("thrust_scale")
+            grad = np.zeros(len(unc.names))
+            grad[i], grad[j] = values["thrust_scale"], values["alpha"]
+            se = math.sqrt(max(float(grad @ unc.covariance @ grad), 0.0))
+            product = values["alpha"] * values["thrust_scale"]
+            text += f" Their product alpha * thrust_scale = {product:.6g} +/- {se:.2g} rad."
+        out.append(text)
     thrust_only = [n for n in weak if not any(n in g for g in unc.confounded)]
     if thrust_only and alpha.free:
         out.append(

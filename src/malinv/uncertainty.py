@@ -24,6 +24,17 @@ MAX_VIF = 1e8
 THRUST_ONLY = ("phase", "spin", "ignition_time", "thrust_scale")
 
 
+def gauss_newton_decrement(jac: np.ndarray, residual: np.ndarray) -> float:
+    """RSS reduction a Gauss-Newton step would still give (m^2); ~0 at an optimum.
+
+    Flat (confounded) directions are left out, so a fit that has stopped only
+    along a valley of equal cost counts as converged.
+    """
+    inv, _ = _pinv_scaled(jac, rcond=1.0 / math.sqrt(MAX_VIF))
+    g = jac.T @ residual
+    return float(g @ inv @ g)
+
+
 @dataclass(frozen=True)
 class Uncertainty:
     """Covariance and friends for the free parameters, in the solver's units."""
@@ -57,12 +68,15 @@ def robust_sigma(residual: np.ndarray) -> float:
     return float(1.4826 * np.median(np.abs(residual - np.median(residual))))
 
 
-def _pinv_scaled(jac: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(J^T J)^-1 through the SVD of the column-scaled J, and the column scales."""
+def _pinv_scaled(jac: np.ndarray, rcond: float = 1e-13) -> tuple[np.ndarray, np.ndarray]:
+    """(J^T J)^-1 through the SVD of the column-scaled J, and the column scales.
+
+    Singular values below ``rcond`` times the largest are dropped (pseudo-inverse).
+    """
     scale = np.linalg.norm(jac, axis=0)
     scale = np.where(scale > 0, scale, 1.0)
     _, s, vt = np.linalg.svd(jac / scale, full_matrices=False)
-    keep = s > s[0] * 1e-13
+    keep = s > s[0] * rcond
     inv = (vt[keep].T / s[keep] ** 2) @ vt[keep]
     return inv / np.outer(scale, scale), scale
 
@@ -146,8 +160,12 @@ def analyse(
                 groups.append(group)
                 seen.update(group)
     if "alpha" in names:
-        k = names.index("alpha")
-        se_alpha = math.sqrt(max(covariance[k, k], 0.0))
+        # Is there a malalignment response at all? Test alpha with any parameters
+        # confounded with it held fixed (else its own confounding would hide it).
+        keep = [j for j, n in enumerate(names) if n == "alpha" or not confounded_mask[j]]
+        sub_inv, _ = _pinv_scaled(jac[:, keep])
+        k = keep.index(names.index("alpha"))
+        se_alpha = sigma * math.sqrt(max(sub_inv[k, k], 0.0))
         quantile = float(student_t.ppf(0.975, dof))
         if not (abs(values["alpha"]) > quantile * se_alpha) or values["alpha"] == 0.0:
             for name in THRUST_ONLY:
