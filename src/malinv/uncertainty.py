@@ -135,7 +135,7 @@ def analyse(
     hac
         Also compute the Newey-West covariance.
     """
-    from scipy.stats import t as student_t
+    from scipy.special import stdtrit  # Student-t quantile; lighter than scipy.stats
 
     n_res, p = jac.shape
     dof = max(n_res - p, 1)
@@ -166,7 +166,7 @@ def analyse(
         sub_inv, _ = _pinv_scaled(jac[:, keep])
         k = keep.index(names.index("alpha"))
         se_alpha = sigma * math.sqrt(max(sub_inv[k, k], 0.0))
-        quantile = float(student_t.ppf(0.975, dof))
+        quantile = float(stdtrit(dof, 0.975))
         if not (abs(values["alpha"]) > quantile * se_alpha) or values["alpha"] == 0.0:
             for name in THRUST_ONLY:
                 if name in identifiable:
@@ -181,7 +181,7 @@ def analyse(
         covariance=covariance,
         covariance_hac=cov_hac,
         hac_bandwidth=lags,
-        t_quantile=float(student_t.ppf(0.975, dof)),
+        t_quantile=float(stdtrit(dof, 0.975)),
         identifiable=identifiable,
         confounded=tuple(groups),
     )
