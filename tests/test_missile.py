@@ -96,6 +96,7 @@ def _write(tmp_path: Path, text: str) -> Path:
         ("[250.19, 166.98045]", "[nan, 166.98045]", "mass_properties.weight.values[0]"),
         ("[250.19, 166.98045]", "[250.19]", "mass_properties.weight.values"),
         ('law = "proportional"', 'law = "sometimes"', "malalignment.law"),
+        ('format = "malinv-missile/1"', 'format = "malinv-missile/9"', "format"),
         (
             'nozzle_z = { value = -135.0, unit = "in" }',
             'nozzle_z = { value = "far", unit = "in" }',

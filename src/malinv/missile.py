@@ -22,6 +22,7 @@ from .errors import InputError
 
 BUNDLED = ("report-typical", "report-square-wave")
 LAWS = ("constant", "proportional")
+FORMAT = "malinv-missile/1"
 
 
 @dataclass(frozen=True)
@@ -328,6 +329,8 @@ def parse_missile(text: str, source: str = "<string>", base_dir: Path | None = N
     except tomllib.TOMLDecodeError as exc:
         raise InputError(source, None, f"not valid TOML ({exc})") from None
     r = _Reader(data, source)
+    if data.get("format", FORMAT) != FORMAT:
+        raise r.fail("format", f"expected {FORMAT!r}, got {data['format']!r}")
 
     name = data.get("name", Path(source).stem)
     if not isinstance(name, str):
