@@ -123,16 +123,20 @@ class Missile:
         """Distance from the pivot to the nozzle exit, m."""
         return -self.nozzle_z_m
 
-    def knots_s(self) -> np.ndarray:
-        """Table times (s from ignition) where any property changes slope or jumps."""
-        tables = (
+    @property
+    def tables(self) -> tuple[Table, ...]:
+        """Thrust, weight, CG, roll and transverse inertia tables, in that order."""
+        return (
             self.thrust_n,
             self.weight_n,
             self.cg_z_m,
             self.roll_inertia_kg_m2,
             self.transverse_inertia_kg_m2,
         )
-        return np.unique(np.concatenate([[0.0]] + [tb.time_s for tb in tables]))
+
+    def knots_s(self) -> np.ndarray:
+        """Table times (s from ignition) where any property changes slope or jumps."""
+        return np.unique(np.concatenate([[0.0]] + [tb.time_s for tb in self.tables]))
 
     def segments(self) -> tuple[np.ndarray, np.ndarray]:
         """Knots (table time, s) and the model's coefficients on each interval.
@@ -148,13 +152,7 @@ class Missile:
     @cached_property
     def _segments(self) -> tuple[np.ndarray, np.ndarray]:
         knots = self.knots_s()
-        tables = (
-            self.thrust_n,
-            self.weight_n,
-            self.cg_z_m,
-            self.roll_inertia_kg_m2,
-            self.transverse_inertia_kg_m2,
-        )
+        tables = self.tables
         lin = np.zeros((len(knots) + 1, len(tables), 2))
         for j, table in enumerate(tables):
             lim = np.array([table.limits(k) for k in knots])
