@@ -12,7 +12,7 @@ import pytest
 
 from malinv import InputError
 from malinv.cli import main
-from malinv.fit import DEFAULT_VALUES, _Problem, _solve, fit
+from malinv.fitting import DEFAULT_VALUES, _Problem, _solve, fit
 from malinv.missile import load_missile
 from malinv.simulate import Setup, default_times, nozzle_track
 from malinv.track import Track, read_track
@@ -236,3 +236,19 @@ def test_fit_result_repr_and_dict_are_stable():
     text = repr(result)
     assert text.startswith("FitResult(alpha=0.0029995") and "converged=True" in text
     assert json.loads(json.dumps(result.to_dict()))["parameters"]["phase"]["free"] is True
+
+
+def test_no_output_is_written_unless_all_can_be(tmp_path, capsys):
+    png = tmp_path / "fit.png"
+    code = main(
+        [
+            "fit",
+            str(DATA / "track_5rps.csv"),
+            "--plot",
+            str(png),
+            "-o",
+            str(tmp_path / "missing" / "r.json"),
+        ]
+    )
+    assert code == 2 and not png.exists()
+    assert "cannot write" in capsys.readouterr().err

@@ -172,3 +172,25 @@ def test_bad_rasp_files(tmp_path, body, where):
     with pytest.raises(InputError) as info:
         read_eng(eng)
     assert where in str(info.value) and str(eng) in str(info.value)
+
+
+def test_unknown_fields_are_rejected(tmp_path):
+    text = BUNDLED.read_text() + '\n[pivot]\nfriction_rat = { value = 0.1, unit = "rad/s" }\n'
+    with pytest.raises(InputError, match=r"pivot\.friction_rat: unknown field"):
+        load_missile(str(_write(tmp_path, text)))
+    text = BUNDLED.read_text() + "\n[pivots]\n"
+    with pytest.raises(InputError, match="pivots: unknown field"):
+        load_missile(str(_write(tmp_path, text)))
+
+
+def test_pivot_and_unbalance_fields_are_read(tmp_path):
+    text = BUNDLED.read_text() + (
+        '\n[pivot]\nroll_damping = { value = 2.0, unit = "lbf*in*s" }\n'
+        'friction_rate = { value = 0.5, unit = "rad/s" }\n'
+        '[unbalance]\ncg_offset_x = { value = 0.1, unit = "in" }\n'
+    )
+    missile = load_missile(str(_write(tmp_path, text)))
+    assert missile.roll_damping_n_m_s == pytest.approx(2.0 * LBF_N * INCH_M)
+    assert missile.friction_rate_rad_s == 0.5
+    assert missile.cg_offset_m == pytest.approx((0.1 * INCH_M, 0.0))
+    assert parse_unit("kg*m**2")[1] == (1, 2, 0)

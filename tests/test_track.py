@@ -88,3 +88,11 @@ def test_cli_bad_track_exits_2_with_one_line(tmp_path, capsys):
 def test_missing_file(tmp_path, capsys):
     assert main(["fit", str(tmp_path / "nowhere.csv")]) == 2
     assert "nowhere.csv: cannot read" in capsys.readouterr().err
+
+
+def test_text_columns_are_allowed_and_units_case_insensitive():
+    text = "t [S],x [IN],y [In],camera\n" + "\n".join(
+        f"{i * 0.01},{0.1 * i},{0.2 * i},cam-{i % 2}" for i in range(25)
+    )
+    track = parse_track(text)
+    assert track.length_unit == "in" and np.isnan(track.columns["camera"][0][0])

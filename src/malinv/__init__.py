@@ -12,7 +12,7 @@ The public API:
 """
 
 from .errors import ComputationError, InputError
-from .fit import FitOptions, fit
+from .fitting import FitOptions, fit
 from .missile import Missile, load_missile, read_eng
 from .result import Estimate, FitResult
 from .simulate import SimulationResult, simulate

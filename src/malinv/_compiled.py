@@ -75,6 +75,9 @@ def _compile(target: Path, compiler: str) -> None:
             capture_output=True,
         )
         os.replace(built, target)  # atomic: concurrent builders agree on the result
+    for old in target.parent.glob("malinv_model_*.so"):
+        if old != target:  # libraries of other malinv versions (loaded copies stay valid)
+            old.unlink(missing_ok=True)
 
 
 @lru_cache(maxsize=1)

@@ -180,9 +180,22 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_fit(args: argparse.Namespace) -> int:
-    from .fit import run_fit_command
+    from .fileio import write_all
+    from .fitting import expand_names, fit, parse_fix
+    from .plots import fit_figure_writer
 
-    return run_fit_command(args)
+    free = expand_names(args.free.split(","), "--free") if args.free else []
+    fixed = parse_fix(args.fix) if args.fix else {}
+    result = fit(args.track, missile=args.missile, free=free, fixed=fixed, loss=args.loss)
+    text = json.dumps(result.to_dict(), indent=1)
+    writers = {}
+    if args.output:
+        writers[Path(args.output)] = lambda tmp: tmp.write_text(text + "\n", encoding="utf-8")
+    if args.plot:
+        writers[Path(args.plot)] = fit_figure_writer(result)
+    write_all(writers)  # all outputs or none
+    print(text if args.json else result.report())
+    return 0
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:

@@ -23,6 +23,7 @@ from .errors import InputError
 BUNDLED = ("report-typical", "report-square-wave")
 LAWS = ("constant", "proportional")
 FORMAT = "malinv-missile/1"
+DEFAULT_FRICTION_RATE_RAD_S = 0.01
 
 
 @dataclass(frozen=True)
@@ -115,7 +116,7 @@ class Missile:
     transverse_damping_n_m_s: float = 0.0
     roll_damping_n_m_s: float = 0.0
     friction_torque_n_m: float = 0.0
-    friction_rate_rad_s: float = 0.01
+    friction_rate_rad_s: float = DEFAULT_FRICTION_RATE_RAD_S
     source: str = field(default="", compare=False)
 
     @property
@@ -219,6 +220,47 @@ def load_missile(name_or_path: str | Path | Missile) -> Missile:
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(text, None, f"cannot read: {exc}") from None
     return parse_missile(content, source=text, base_dir=path.parent)
+
+
+_Q = ("value", "unit")  # a quantity
+_S = ("values", "unit")  # a series
+SCHEMA: dict = {
+    "format": None,
+    "name": None,
+    "description": None,
+    "source": None,
+    "geometry": {"nozzle_z": _Q, "thrust_arm": _Q},
+    "thrust": {"time": _S, "thrust": _S, "eng": None},
+    "malalignment": {"law": None, "reference_thrust": _Q},
+    "mass_properties": {
+        "time": _S,
+        "weight": _S,
+        "cg_z": _S,
+        "roll_inertia": _S,
+        "transverse_inertia": _S,
+        "static_moment": ("polynomial", "unit", "time_unit"),
+    },
+    "environment": {"gravity": _Q},
+    "unbalance": {"cg_offset_x": _Q, "cg_offset_y": _Q},
+    "pivot": {
+        "transverse_damping": _Q,
+        "roll_damping": _Q,
+        "friction_torque": _Q,
+        "friction_rate": _Q,
+    },
+}
+
+
+def _check_keys(node: dict, schema: dict | tuple, fail: object, prefix: str = "") -> None:
+    """Reject keys the format does not know (a typo would silently keep a default)."""
+    allowed = schema if isinstance(schema, tuple) else tuple(schema)
+    for key, value in node.items():
+        where = f"{prefix}{key}"
+        if key not in allowed:
+            raise fail(where, f"unknown field (expected one of: {', '.join(allowed)})")  # type: ignore[operator]
+        sub = schema.get(key) if isinstance(schema, dict) else None
+        if sub is not None and isinstance(value, dict):
+            _check_keys(value, sub, fail, f"{where}.")
 
 
 class _Reader:
@@ -329,6 +371,7 @@ def parse_missile(text: str, source: str = "<string>", base_dir: Path | None = N
     r = _Reader(data, source)
     if data.get("format", FORMAT) != FORMAT:
         raise r.fail("format", f"expected {FORMAT!r}, got {data['format']!r}")
+    _check_keys(data, SCHEMA, r.fail)
 
     name = data.get("name", Path(source).stem)
     if not isinstance(name, str):
@@ -424,6 +467,9 @@ def parse_missile(text: str, source: str = "<string>", base_dir: Path | None = N
         ),
         friction_torque_n_m=r.quantity(
             "pivot.friction_torque", units.TORQUE, 0.0, nonnegative=True
+        ),
+        friction_rate_rad_s=r.quantity(
+            "pivot.friction_rate", units.RATE, DEFAULT_FRICTION_RATE_RAD_S, positive=True
         ),
         source=source,
     )

@@ -137,7 +137,7 @@ def rhs(x: ca.SX, tau: ca.SX, p: ca.SX, c: ca.SX, seg: ca.SX) -> ca.SX:
 
     inertia, inertia_rate, thrust_nominal, weight, static = inertia_and_loads(tau, seg, c)
     thrust = scale * thrust_nominal
-    alpha_eff = alpha * (law0 + law1 * thrust_nominal)
+    alpha_eff = alpha * (law0 + law1 * thrust)  # CONVENTIONS: alpha T(t) / T_ref
     m_thrust = thrust * arm * ca.sin(alpha_eff) * ca.vertcat(ca.cos(phase), ca.sin(phase), 0)
 
     up_body = ca.vertcat(

@@ -17,8 +17,13 @@ def plot_fit(result, path: str | Path) -> Path:
     result
         A :class:`~malinv.result.FitResult`.
     path
-        Output PNG.
+        Output PNG, written atomically.
     """
+    return atomic_write(path, fit_figure_writer(result))
+
+
+def fit_figure_writer(result):
+    """A function that saves the fit figure (PNG) to the path it is given."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -53,4 +58,4 @@ def plot_fit(result, path: str | Path) -> Path:
     fig.suptitle(f"malinv fit: {Path(r.source).name if r.source else 'track'} ({text})")
     lim = np.nanmax(np.abs(np.concatenate([r.residual_x, r.residual_y, [band]])))
     ax_res.set_ylim(-1.15 * lim, 1.15 * lim)
-    return atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=110))
+    return lambda tmp: fig.savefig(tmp, format="png", dpi=110)

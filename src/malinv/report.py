@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from .fit import PARAMETERS
+from .parameters import PARAMETERS
 
 # Text display units: alpha in mrad reads better; the JSON stays in rad.
 _DISPLAY = {"alpha": (1e3, "mrad")}

@@ -11,8 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .fit import PARAMETERS, unit_of
 from .missile import Missile
+from .parameters import PARAMETERS, unit_of
+from .report import fit_report
 from .track import Track
 from .uncertainty import Uncertainty, analyse, gauss_newton_decrement
 
@@ -182,8 +183,6 @@ class FitResult:
 
     def report(self, correlation_threshold: float = 0.5) -> str:
         """A plain-text report (see :func:`malinv.report.fit_report`)."""
-        from .report import fit_report
-
         return fit_report(self, correlation_threshold)
 
     def plot(self, path: str | Path) -> Path:
@@ -286,6 +285,9 @@ def _warnings(
     alpha = estimates["alpha"]
     weak = [n for n, e in estimates.items() if e.free and e.identifiable is False]
     for group in unc.confounded:
+        if len(group) == 1:
+            out.append(f"{group[0]} has no visible effect on this track; fix it.")
+            continue
         text = (
             f"{' and '.join(group)} are determined only in combination (their correlation is "
             "1 to within the noise); fix all but one of them to estimate the rest."

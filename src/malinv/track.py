@@ -41,8 +41,8 @@ class Track:
     dropout_lines
         Their line numbers in the file.
     columns
-        Other numeric columns, by lower-case name: ``(values, unit)``, values at the
-        kept samples (NaN where empty).
+        Other columns, by lower-case name: ``(values, unit)``, values at the kept
+        samples (NaN where empty or not a number).
     source
         File path, or ``"<memory>"``.
     """
@@ -80,7 +80,7 @@ def _parse_header(
     for i, raw in enumerate(names):
         match = _HEADER.match(raw)
         name = (match.group(1) if match else raw).strip().lower()
-        unit = (match.group(2) if match and match.group(2) is not None else "").strip()
+        unit = (match.group(2) if match and match.group(2) is not None else "").strip().lower()
         if name and name not in index:
             index[name] = i
             unit_of[name] = unit
@@ -177,13 +177,7 @@ def parse_track(text: str, source: str = "<memory>") -> Track:
             x_list.append(xy[0])
             y_list.append(xy[1])
         for name in extra:
-            text_value = cell(name)
-            try:
-                extra_lists[name].append(float(text_value) if text_value else math.nan)
-            except ValueError:
-                raise InputError(
-                    source, where, f"{name} = {text_value!r} is not a number"
-                ) from None
+            extra_lists[name].append(_number_or_nan(cell(name)))
 
     t = np.array(t_list)
     x = np.array(x_list)
@@ -208,6 +202,14 @@ def parse_track(text: str, source: str = "<memory>") -> Track:
         columns=columns,
         source=source,
     )
+
+
+def _number_or_nan(text: str) -> float:
+    """Other columns are kept where numeric; text (a camera id, a note) becomes NaN."""
+    try:
+        return float(text) if text else math.nan
+    except ValueError:
+        return math.nan
 
 
 def _unit_of(header_cell: str) -> str:

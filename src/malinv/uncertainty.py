@@ -7,8 +7,9 @@
   sandwich ``B S B``, ``B = (J^T J)^-1``, ``S`` the long-run covariance of the
   per-sample scores ``g_i = J_i^T r_i``, bandwidth by Andrews' AR(1) plug-in rule.
 - Identifiability: a free parameter is reported as not identifiable when the data
-  cannot determine it: its variance inflation from correlation with the other free
-  parameters is beyond ``MAX_VIF`` (it is fixed only in combination with them), or,
+  cannot determine it: it lies on a flat direction of the information matrix (a
+  variance inflation beyond ``MAX_VIF``: it is fixed only in combination with other
+  parameters, see :func:`flat_directions`), or,
   for the parameters that act only through the thrust moment (phase, spin,
   ignition_time, thrust_scale), when alpha is not distinguishable from zero.
 """
@@ -22,6 +23,28 @@ import numpy as np
 
 MAX_VIF = 1e8
 THRUST_ONLY = ("phase", "spin", "ignition_time", "thrust_scale")
+
+
+def flat_directions(jac: np.ndarray, names: list[str]) -> tuple[tuple[str, ...], ...]:
+    """Groups of parameters the data determine only in combination.
+
+    A direction of the column-scaled Jacobian with a singular value below
+    ``1 / sqrt(MAX_VIF)`` of the largest is flat: moving along it changes the track by
+    less than the noise for any sensible change of the parameters (a variance
+    inflation above ``MAX_VIF``). The parameters with a weight above 0.1 in it form a
+    group; a group of one is a parameter with no visible effect.
+    """
+    scale = np.linalg.norm(jac, axis=0)
+    scale = np.where(scale > 0, scale, 1.0)
+    _, s, vt = np.linalg.svd(jac / scale, full_matrices=False)
+    groups: list[tuple[str, ...]] = []
+    for value, direction in zip(s, vt, strict=True):
+        if value < s[0] / math.sqrt(MAX_VIF):
+            weight = np.abs(direction) / np.abs(direction).max()
+            group = tuple(n for n, w in zip(names, weight, strict=True) if w > 0.1)
+            if group not in groups:
+                groups.append(group)
+    return tuple(groups)
 
 
 def gauss_newton_decrement(jac: np.ndarray, residual: np.ndarray) -> float:
@@ -143,22 +166,9 @@ def analyse(
     inv, _ = _pinv_scaled(jac)
     covariance = sigma**2 * inv
 
-    # Variance inflation: marginal variance over the variance with the others known.
-    info_diag = np.einsum("ij,ij->j", jac, jac)
-    vif = np.diag(inv) * info_diag
-    confounded_mask = vif > MAX_VIF
+    groups = flat_directions(jac, names)
+    confounded_mask = np.array([any(n in g for g in groups) for n in names], dtype=bool)
     identifiable = {name: not confounded_mask[k] for k, name in enumerate(names)}
-    groups: list[tuple[str, ...]] = []
-    if confounded_mask.any():
-        corr = covariance / np.sqrt(np.outer(np.diag(covariance), np.diag(covariance)) + 1e-300)
-        seen: set[str] = set()
-        for k in np.flatnonzero(confounded_mask):
-            group = tuple(
-                names[j] for j in range(p) if confounded_mask[j] and abs(corr[k, j]) > 0.99
-            )
-            if group and group[0] not in seen:
-                groups.append(group)
-                seen.update(group)
     if "alpha" in names:
         # Is there a malalignment response at all? Test alpha with any parameters
         # confounded with it held fixed (else its own confounding would hide it).

@@ -55,6 +55,7 @@ TORQUE = (1, 2, -2)
 ROTARY_DAMPING = (1, 2, -1)
 ACCELERATION = (0, 1, -2)
 ANGLE = (0, 0, 0)
+RATE = (0, 0, -1)
 
 DIMENSION_NAMES = {
     LENGTH: "a length (m, cm, mm, in, ft)",
@@ -66,6 +67,7 @@ DIMENSION_NAMES = {
     ROTARY_DAMPING: "a rotary damping (e.g. N*m*s, lbf*in*s)",
     ACCELERATION: "an acceleration (e.g. m/s^2, ft/s^2)",
     ANGLE: "an angle (rad, mrad, deg)",
+    RATE: "an angular rate (rad/s)",
 }
 
 _TOKEN = re.compile(r"^([A-Za-z]+|1)(?:(?:\^|\*\*)(-?\d+))?$")
@@ -93,7 +95,7 @@ def parse_unit(unit: str) -> tuple[float, tuple[int, int, int]]:
     UnitError
         If a part of the string is not a known unit.
     """
-    text = unit.strip()
+    text = unit.strip().replace("**", "^")
     if not text:
         raise UnitError("empty unit")
     factor = 1.0

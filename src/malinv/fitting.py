@@ -20,7 +20,6 @@ The pipeline:
 
 from __future__ import annotations
 
-import argparse
 import math
 import warnings
 from dataclasses import dataclass, field
@@ -31,21 +30,11 @@ import numpy as np
 from . import model
 from .errors import ComputationError, InputError
 from .missile import Missile, load_missile
+from .parameters import ALIASES, DEFAULT_FREE, DEFAULT_VALUES, PARAMETERS
+from .result import FitResult, build_result
 from .simulate import TWO_PI, Setup, nozzle_track
 from .track import Track, read_track
 
-PARAMETERS = ("alpha", "phase", "spin", "ignition_time", "offset_x", "offset_y", "thrust_scale")
-DEFAULT_FREE = ("alpha", "phase", "spin")
-DEFAULT_VALUES = {
-    "alpha": 0.0,
-    "phase": 0.0,
-    "spin": 0.0,
-    "ignition_time": 0.0,
-    "offset_x": 0.0,
-    "offset_y": 0.0,
-    "thrust_scale": 1.0,
-}
-ALIASES = {"offset": ("offset_x", "offset_y")}
 LOSSES = ("linear", "soft_l1", "huber")
 SCAN_WINDOW_REV_S = 1.5
 SCAN_STEP_REV_S = 0.2
@@ -56,18 +45,14 @@ N_STARTS = 3
 SCAN_SAMPLES = 300
 
 
-def unit_of(name: str, length_unit: str) -> str:
-    """Unit in which parameter ``name`` is reported."""
-    return {
-        "alpha": "rad",
-        "phase": "rad",
-        "spin": "rev/s",
-        "ignition_time": "s",
-        "thrust_scale": "1",
-    }.get(name, length_unit)
+def expand_names(names: list[str] | tuple[str, ...], where: str) -> list[str]:
+    """Parameter names with ``offset`` expanded to ``offset_x``, ``offset_y``.
 
-
-def _expand(names: list[str] | tuple[str, ...], where: str) -> list[str]:
+    Raises
+    ------
+    InputError
+        For an unknown name (``where`` names the flag or argument).
+    """
     out: list[str] = []
     for name in names:
         name = name.strip()
@@ -100,7 +85,7 @@ def parse_fix(text: str) -> dict[str, float]:
             ) from None
         if not math.isfinite(number):
             raise InputError("command line", "--fix", f"{name.strip()}: {value!r} is not finite")
-        for key in _expand([name], "--fix"):
+        for key in expand_names([name], "--fix"):
             fixed[key] = number
     return fixed
 
@@ -573,7 +558,7 @@ def fit(
     units: str = "consistent",
     inertia_rate_terms: bool = False,
     options: FitOptions | None = None,
-):
+) -> FitResult:
     """Fit the forward model to a nozzle track.
 
     Parameters
@@ -612,28 +597,26 @@ def fit(
     ComputationError
         If no start gives a finite fit.
     """
-    from .result import build_result
-
     opts = options or FitOptions()
     tr = track if isinstance(track, Track) else read_track(track)
     m = load_missile(missile)
     if loss not in LOSSES:
         raise InputError("fit", "loss", f"expected one of {', '.join(LOSSES)}, got {loss!r}")
     fixed = dict(fixed or {})
-    fixed_names = _expand(list(fixed), "fixed")
+    fixed_names = expand_names(list(fixed), "fixed")
     fixed_si = {}
     for key, value in fixed.items():
-        for name in _expand([key], "fixed"):
+        for name in expand_names([key], "fixed"):
             fixed_si[name] = value * (tr.length_factor if name.startswith("offset") else 1.0)
     free_names = [
-        n for n in _expand(list(DEFAULT_FREE) + list(free), "free") if n not in fixed_names
+        n for n in expand_names(list(DEFAULT_FREE) + list(free), "free") if n not in fixed_names
     ]
     values = dict(DEFAULT_VALUES)
     values.update(fixed_si)
     setup = Setup(m, units, inertia_rate_terms)
     problem = _Problem(setup, tr.t, tr.x, tr.y, free_names, values, opts.h_max)
     if not free_names:
-        raise InputError("fit", "free", "every parameter is fixed: nothing to estimate")
+        raise InputError("fit", "--fix", "every parameter is fixed: nothing to estimate")
 
     sigma_d = noise_from_differences(np.stack([tr.x, tr.y], axis=1))
     f_scale = 2.0 * max(sigma_d, 1e-12)
@@ -655,21 +638,3 @@ def fit(
         n_starts=n_tried,
         units=units,
     )
-
-
-def run_fit_command(args: argparse.Namespace) -> int:
-    """``malinv fit``: parse the flags, fit, print, write."""
-    import json
-
-    from .fileio import atomic_write_text
-
-    free = _expand(args.free.split(","), "--free") if args.free else []
-    fixed = parse_fix(args.fix) if args.fix else {}
-    result = fit(args.track, missile=args.missile, free=free, fixed=fixed, loss=args.loss)
-    text = json.dumps(result.to_dict(), indent=1)
-    if args.plot:
-        result.plot(args.plot)
-    if args.output:
-        atomic_write_text(args.output, text + "\n")
-    print(text if args.json else result.report())
-    return 0
