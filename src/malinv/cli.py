@@ -92,6 +92,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--free", default="", help="extra free parameters, comma-separated")
     f.add_argument("--fix", default="", help="NAME=VALUE,... fixed parameters")
     f.add_argument("--loss", choices=("linear", "soft_l1", "huber"), default="linear")
+    f.add_argument("--inertia-rates", action="store_true", help="include dI/dt terms (eqs. 14-16)")
+    _units_arg(f)
     f.add_argument("--json", action="store_true", help="print the result as JSON")
     f.add_argument("-o", "--output", help="write the JSON result here")
     f.add_argument("--plot", help="write a figure of the fit (PNG)")
@@ -186,7 +188,15 @@ def _cmd_fit(args: argparse.Namespace) -> int:
 
     free = expand_names(args.free.split(","), "--free") if args.free else []
     fixed = parse_fix(args.fix) if args.fix else {}
-    result = fit(args.track, missile=args.missile, free=free, fixed=fixed, loss=args.loss)
+    result = fit(
+        args.track,
+        missile=args.missile,
+        free=free,
+        fixed=fixed,
+        loss=args.loss,
+        units=args.units,
+        inertia_rate_terms=args.inertia_rates,
+    )
     text = json.dumps(result.to_dict(), indent=1)
     writers = {}
     if args.output:

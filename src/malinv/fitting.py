@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -500,7 +500,6 @@ class FitOptions:
     n_starts: int = N_STARTS
     hac: bool = True
     h_max: float | None = None
-    extra: dict[str, object] = field(default_factory=dict)
 
 
 def _decimated(problem: _Problem, target: int) -> _Problem:

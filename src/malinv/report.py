@@ -8,6 +8,7 @@ from .parameters import PARAMETERS
 
 # Text display units: alpha in mrad reads better; the JSON stays in rad.
 _DISPLAY = {"alpha": (1e3, "mrad")}
+_RELATIVE = ("alpha", "spin", "thrust_scale")
 
 
 def _fmt(value: float, digits: int = 6) -> str:
@@ -17,8 +18,8 @@ def _fmt(value: float, digits: int = 6) -> str:
 def fit_report(result, correlation_threshold: float = 0.5) -> str:
     """Text report of a :class:`~malinv.result.FitResult`.
 
-    Fit statistics, each parameter +/- its standard error with its unit and the
-    relative error in percent, the 95% interval (and the one corrected for
+    Fit statistics, each parameter +/- its standard error with its unit and (for
+    alpha, spin and thrust_scale) the relative error in percent, the 95% interval (and the one corrected for
     correlated residuals), correlations above ``correlation_threshold``, dropouts
     and warnings.
     """
@@ -50,7 +51,9 @@ def fit_report(result, correlation_threshold: float = 0.5) -> str:
             )
             continue
         se = est.stderr * factor
-        rel = f"{100 * est.stderr / abs(est.value):.3g} %" if est.value else ""
+        # Relative errors mean something for magnitudes, not for angles or positions.
+        relative = name in _RELATIVE and est.value != 0
+        rel = f"{100 * est.stderr / abs(est.value):.3g} %" if relative else ""
         lo, hi = (v * factor for v in est.ci95)
         interval = f"[{_fmt(lo)}, {_fmt(hi)}]"
         hac = ""
