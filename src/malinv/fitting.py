@@ -152,6 +152,7 @@ class _Problem:
             self.h_max,
             self.engine,
             coarse,
+            self.exact_jacobian,
         )
 
     def full(self, vector: np.ndarray) -> dict[str, float]:
@@ -162,12 +163,12 @@ class _Problem:
     def evaluate(self, vector: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if not self.exact_jacobian:
             residual = self.residual_only(vector)
-            return residual, _forward_difference(self.residual_only, vector, residual)
+            return residual, _forward_difference(self.residual_only, self.free, vector, residual)
         key = np.asarray(vector, float).tobytes()
         if key == self._key and self._cache is not None:
             return self._cache
         v = self.full(vector)
-        xy, jac5 = nozzle_track(
+        xy, jac5 = self.engine(
             self.setup,
             v["alpha"],
             v["phase"],
@@ -214,11 +215,15 @@ class _Problem:
         return self.evaluate(vector)[1]
 
 
-def _forward_difference(fun, vector: np.ndarray, f0: np.ndarray) -> np.ndarray:
+# Typical magnitudes (SI) that set finite-difference steps for values near zero.
+_TYPICAL = {"alpha": 1e-3, "ignition_time": 1e-2, "offset_x": 1e-3, "offset_y": 1e-3}
+
+
+def _forward_difference(fun, names: list[str], vector: np.ndarray, f0: np.ndarray) -> np.ndarray:
     """Forward-difference Jacobian (for engines without sensitivities)."""
     jac = np.empty((f0.size, len(vector)))
     for k, value in enumerate(vector):
-        step = 1.5e-8 * max(abs(value), 1e-3 if k else 1e-6)
+        step = 1.5e-8 * max(abs(value), _TYPICAL.get(names[k], 1.0))
         shifted = np.array(vector, float)
         shifted[k] += step
         jac[:, k] = (fun(shifted) - f0) / step

@@ -19,9 +19,9 @@ def fit_report(result, correlation_threshold: float = 0.5) -> str:
     """Text report of a :class:`~malinv.result.FitResult`.
 
     Fit statistics, each parameter +/- its standard error with its unit and (for
-    alpha, spin and thrust_scale) the relative error in percent, the 95% interval (and the one corrected for
-    correlated residuals), correlations above ``correlation_threshold``, dropouts
-    and warnings.
+    alpha, spin and thrust_scale) the relative error in percent, the 95% interval
+    (and the one corrected for correlated residuals), correlations above
+    ``correlation_threshold``, dropouts and warnings.
     """
     r = result
     lines = [
