@@ -58,6 +58,7 @@ from malinv.fitting import (
     canonical,
     fit,
     noise_from_differences,
+    polish,
     search,
 )
 from malinv.missile import load_missile
@@ -180,11 +181,11 @@ def run_baseline_a(case: Case) -> tuple[Run, dict[str, float]]:
     problem = make_problem(case, engine, exact_jacobian=False)
     sigma_d, f_scale = noise_scales(case)
     begin = time.perf_counter()
-    best, coarse, _ = search(problem, LOSS, f_scale, N_STARTS, sigma_d)
-    final = _solve(problem, coarse.full(best.x), LOSS, f_scale)
+    fits, coarse, _ = search(problem, LOSS, f_scale, N_STARTS, sigma_d)
+    final = polish(problem, coarse, fits, LOSS, f_scale)
     seconds = time.perf_counter() - begin
     method = "baseline A: search + fit, FD over solve_ivp"
-    return Run(method, seconds, estimates(problem, final.x), engine.calls), coarse.full(best.x)
+    return Run(method, seconds, estimates(problem, final.x), engine.calls), coarse.full(fits[0].x)
 
 
 def run_baseline_b(case: Case, start: dict[str, float]) -> Run:
@@ -361,7 +362,7 @@ def main() -> int:
         f"malinv: fit() warm, median of {MALINV_REPEATS}; local fit: _solve from the start "
         f"malinv's search found, median of {MALINV_REPEATS}. Baselines (one run): numpy model + "
         "solve_ivp DOP853 (rtol 1e-10, atol 1e-12), least_squares jac='2-point'; A runs "
-        "malinv's search() and final _solve() on it, B least_squares alone (lm, x_scale='jac', "
+        "malinv's search() and polish() on it, B least_squares alone (lm, x_scale='jac', "
         f"tol {LOCAL_TOL:g}) from the same start as malinv's local fit."
     )
     print(

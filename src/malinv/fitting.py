@@ -12,7 +12,7 @@ The pipeline:
    around zero, or, if that explains the data poorly, from a scan over +-20 rev/s.
 2. **Multi-start** a Gauss-Newton / Levenberg-Marquardt fit (scipy ``least_squares``
    with the exact CasADi Jacobian) from the best few trial spins on a decimated track,
-   then polish the best on the full track.
+   then polish on the full track every fit within 10% of the best, and keep the best.
 3. **Uncertainty** (:mod:`malinv.uncertainty`): noise sigma from the residuals,
    covariance from the Gauss-Newton information matrix, 95% intervals, correlations,
    an interval corrected for correlated residuals (Newey-West), and identifiability.
@@ -41,6 +41,7 @@ SCAN_STEP_REV_S = 0.2
 FULL_SCAN_REV_S = 20.0
 MAX_SPIN_REV_S = 50.0
 POOR_FIT_CHI2 = 1.2
+POLISH_MARGIN = 0.1
 N_STARTS = 3
 SCAN_SAMPLES = 300
 
@@ -416,22 +417,21 @@ def trial_spins(problem: _Problem, wide: bool = False) -> np.ndarray:
 
 
 def initial_guesses(
-    problem: _Problem, n_starts: int = N_STARTS, wide: bool = False
+    problem: _Problem, spins: np.ndarray, sigma: float, n_starts: int = N_STARTS
 ) -> list[dict[str, float]]:
     """Starting points from the data alone (see the module docstring).
 
     Parameters
     ----------
     problem
-        The fit problem (a decimated track is enough).
+        The fit problem (a decimated track is enough for the scan).
+    spins
+        Trial spins, rev/s (:func:`trial_spins` of the full track).
+    sigma
+        Noise level of the track, m (for the onset of motion).
     n_starts
         How many of the best local minima of the spin profile to return.
-    wide
-        Scan +-20 rev/s instead of the windows around zero and the spectral lines.
     """
-    n = len(problem.t)
-    sigma = noise_from_differences(np.stack([problem.data[:n], problem.data[n:]], axis=1))
-    spins = trial_spins(problem, wide)
     cands = _profile_scan(problem, spins, _ignition_grid(problem, sigma))
     return [c.values for c in _local_minima(cands, n_starts)]
 
@@ -512,45 +512,63 @@ def _decimated(problem: _Problem, target: int) -> _Problem:
     return problem.subset(np.arange(0, len(problem.t), step))
 
 
-def _best_local(coarse: _Problem, starts: list[dict[str, float]], loss: str, f_scale: float):
-    best = None
+def _local_fits(coarse: _Problem, starts: list[dict[str, float]], loss: str, f_scale: float):
+    """Local fits from each start that stays finite, best first."""
+    out = []
     for start in starts:
         try:
-            sol = _solve(coarse, start, loss, f_scale)
+            out.append(_solve(coarse, start, loss, f_scale))
+        except FloatingPointError:
+            continue
+    return sorted(out, key=lambda sol: sol.cost)
+
+
+def search(problem: _Problem, loss: str, f_scale: float, n_starts: int, sigma_d: float):
+    """Global search: profile scan, then local fits on a decimated track.
+
+    If the best local fit leaves residuals well above the noise (mean square
+    residual over ``POOR_FIT_CHI2`` times the difference-based noise variance), the
+    scan is widened to +-20 rev/s.
+
+    Returns the local fits (best first), the decimated problem they were solved on,
+    and the number of starts tried.
+    """
+    coarse = _decimated(problem, SCAN_SAMPLES)
+    # The spectrum of the full track: decimation would fold noise onto the spiral.
+    starts = initial_guesses(coarse, trial_spins(problem), sigma_d, n_starts)
+    fits = _local_fits(coarse, starts, loss, f_scale)
+    n_tried = len(starts)
+    poor = not fits or (
+        2 * fits[0].cost / len(coarse.data) > POOR_FIT_CHI2 * max(sigma_d, 1e-12) ** 2
+        and "spin" in problem.free
+    )
+    if poor:
+        wide = initial_guesses(coarse, trial_spins(problem, wide=True), sigma_d, n_starts)
+        fits = sorted(fits + _local_fits(coarse, wide, loss, f_scale), key=lambda f: f.cost)
+        n_tried += len(wide)
+    if not fits:
+        raise ComputationError("no starting point gave a finite model track")
+    return fits, coarse, n_tried
+
+
+def polish(problem: _Problem, coarse: _Problem, fits: list, loss: str, f_scale: float):
+    """Refit on the full track every decimated fit within ``POLISH_MARGIN`` of the best.
+
+    On a short, noisy track two spiral phasings can be nearly as good; the full
+    track decides between them. Returns the best full-track solver result.
+    """
+    close = [f for f in fits if f.cost <= fits[0].cost * (1 + POLISH_MARGIN)]
+    best = None
+    for candidate in close:
+        try:
+            sol = _solve(problem, coarse.full(candidate.x), loss, f_scale)
         except FloatingPointError:
             continue
         if best is None or sol.cost < best.cost:
             best = sol
-    return best
-
-
-def search(problem: _Problem, loss: str, f_scale: float, n_starts: int, sigma_d: float):
-    """Global search: profile scan, local fits on a decimated track, best of them.
-
-    If the best local fit leaves residuals well above the noise (mean square
-    residual over ``POOR_FIT_CHI2`` times the difference-based noise variance), the
-    scan is widened to +-20 rev/s and the better of the two answers kept.
-
-    Returns the best solver result on the decimated problem, the decimated
-    problem, and the number of starts tried.
-    """
-    coarse = _decimated(problem, SCAN_SAMPLES)
-    starts = initial_guesses(coarse, n_starts)
-    best = _best_local(coarse, starts, loss, f_scale)
-    n_tried = len(starts)
-    poor = best is None or (
-        2 * best.cost / len(coarse.data) > POOR_FIT_CHI2 * max(sigma_d, 1e-12) ** 2
-        and "spin" in problem.free
-    )
-    if poor:
-        wide = initial_guesses(coarse, n_starts, wide=True)
-        alt = _best_local(coarse, wide, loss, f_scale)
-        n_tried += len(wide)
-        if alt is not None and (best is None or alt.cost < best.cost):
-            best = alt
     if best is None:
-        raise ComputationError("no starting point gave a finite model track")
-    return best, coarse, n_tried
+        raise ComputationError("the fit diverged on the full track")
+    return best
 
 
 def fit(
@@ -624,12 +642,8 @@ def fit(
 
     sigma_d = noise_from_differences(np.stack([tr.x, tr.y], axis=1))
     f_scale = 2.0 * max(sigma_d, 1e-12)
-    best, coarse, n_tried = search(problem, loss, f_scale, opts.n_starts, sigma_d)
-    start = coarse.full(best.x)
-    try:
-        final = _solve(problem, start, loss, f_scale)
-    except FloatingPointError as exc:
-        raise ComputationError(f"the fit diverged: {exc}") from None
+    fits, coarse, n_tried = search(problem, loss, f_scale, opts.n_starts, sigma_d)
+    final = polish(problem, coarse, fits, loss, f_scale)
     values_hat = canonical(problem.full(final.x), "phase" in free_names)
     return build_result(
         problem=problem,

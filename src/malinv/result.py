@@ -246,7 +246,7 @@ def build_result(
             ci95_hac=_interval(value, s_hac, q, name) if s_hac is not None else None,
         )
     model_xy = residual + problem.data
-    warnings = _warnings(estimates, unc, values, track)
+    warnings = _warnings(estimates, unc, values, track, missile.law)
     rms = math.sqrt(float(residual @ residual) / len(residual)) / factor
     return FitResult(
         parameters=estimates,
@@ -279,7 +279,7 @@ def build_result(
 
 
 def _warnings(
-    estimates: dict[str, Estimate], unc: Uncertainty, values: dict, track: Track
+    estimates: dict[str, Estimate], unc: Uncertainty, values: dict, track: Track, law: str
 ) -> list[str]:
     out: list[str] = []
     alpha = estimates["alpha"]
@@ -292,13 +292,16 @@ def _warnings(
             f"{' and '.join(group)} are determined only in combination (their correlation is "
             "1 to within the noise); fix all but one of them to estimate the rest."
         )
-        if set(group) == {"alpha", "thrust_scale"}:
-            i, j = unc.names.index("alpha"), unc.names.index("thrust_scale")
-            grad = np.zeros(len(unc.names))
-            grad[i], grad[j] = values["thrust_scale"], values["alpha"]
-            se = math.sqrt(max(float(grad @ unc.covariance @ grad), 0.0))
-            product = values["alpha"] * values["thrust_scale"]
-            text += f" Their product alpha * thrust_scale = {product:.6g} +/- {se:.2g} rad."
+        if set(group) == {"alpha", "thrust_scale"} and unc.alpha_stderr_conditional:
+            # Small angles: M ~ L s T alpha_eff, with alpha_eff = alpha (constant law) or
+            # alpha s T / T_ref (proportional law): the track fixes alpha s^m.
+            power = 2 if law == "proportional" else 1
+            scale = values["thrust_scale"] ** power
+            combo = "alpha * thrust_scale" + ("^2" if power == 2 else "")
+            text += (
+                f" The data determine {combo} = {values['alpha'] * scale:.6g} "
+                f"+/- {unc.alpha_stderr_conditional * scale:.2g} rad."
+            )
         out.append(text)
     thrust_only = [n for n in weak if not any(n in g for g in unc.confounded)]
     if thrust_only and alpha.free:

@@ -60,7 +60,11 @@ def gauss_newton_decrement(jac: np.ndarray, residual: np.ndarray) -> float:
 
 @dataclass(frozen=True)
 class Uncertainty:
-    """Covariance and friends for the free parameters, in the solver's units."""
+    """Covariance and friends for the free parameters, in the solver's units.
+
+    ``alpha_stderr_conditional`` is alpha's standard error with the parameters
+    confounded with it held at their values (None if alpha is fixed).
+    """
 
     names: tuple[str, ...]
     sigma: float
@@ -71,6 +75,7 @@ class Uncertainty:
     t_quantile: float
     identifiable: dict[str, bool]
     confounded: tuple[tuple[str, ...], ...]
+    alpha_stderr_conditional: float | None = None
 
     def stderr(self, hac: bool = False) -> np.ndarray:
         """Standard errors (NaN where not identifiable)."""
@@ -181,6 +186,8 @@ def analyse(
             for name in THRUST_ONLY:
                 if name in identifiable:
                     identifiable[name] = False
+    else:
+        se_alpha = None
     # With a robust loss, outliers would dominate the scores: clip them at 3 sigma.
     scored = np.clip(residual, -3 * sigma, 3 * sigma) if robust else residual
     cov_hac, lags = newey_west(jac, scored, n_samples) if hac else (None, None)
@@ -194,4 +201,5 @@ def analyse(
         t_quantile=float(stdtrit(dof, 0.975)),
         identifiable=identifiable,
         confounded=tuple(groups),
+        alpha_stderr_conditional=se_alpha,
     )
