@@ -97,6 +97,11 @@ class _Problem:
     Lengths are in metres inside; the residual vector is ``[x_model - x; y_model - y]``.
     Each evaluation computes residuals and the Jacobian together (one integration
     with sensitivities) and caches them, since the solver asks for both at a point.
+
+    ``engine`` is :func:`malinv.simulate.nozzle_track` or a stand-in with its
+    signature. With ``exact_jacobian=False`` (an engine without sensitivities, as the
+    benchmarks' baseline) only plain integrations are made and the solver
+    differentiates by finite differences.
     """
 
     def __init__(
@@ -123,7 +128,6 @@ class _Problem:
         self.h_max = h_max
         self._key: bytes | None = None
         self._cache: tuple[np.ndarray, np.ndarray] | None = None
-        self.n_eval = 0
 
     def track(self, values: dict[str, float], t_s: np.ndarray | None = None) -> np.ndarray:
         """Model nozzle X, Y (m, without offsets) for parameter ``values``."""
@@ -162,9 +166,6 @@ class _Problem:
         return values
 
     def evaluate(self, vector: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        if not self.exact_jacobian:
-            residual = self.residual_only(vector)
-            return residual, _forward_difference(self.residual_only, self.free, vector, residual)
         key = np.asarray(vector, float).tobytes()
         if key == self._key and self._cache is not None:
             return self._cache
@@ -180,7 +181,6 @@ class _Problem:
             jacobian=True,
             h_max=self.h_max,
         )
-        self.n_eval += 1
         n = len(self.t)
         model_xy = np.concatenate([xy[:, 0] + v["offset_x"], xy[:, 1] + v["offset_y"]])
         residual = model_xy - self.data
@@ -203,7 +203,6 @@ class _Problem:
         """Residuals from one plain integration (no sensitivities)."""
         v = self.full(vector)
         xy = self.track(v)
-        self.n_eval += 1
         model_xy = np.concatenate([xy[:, 0] + v["offset_x"], xy[:, 1] + v["offset_y"]])
         return model_xy - self.data
 
@@ -214,21 +213,6 @@ class _Problem:
 
     def jacobian(self, vector: np.ndarray) -> np.ndarray:
         return self.evaluate(vector)[1]
-
-
-# Typical magnitudes (SI) that set finite-difference steps for values near zero.
-_TYPICAL = {"alpha": 1e-3, "ignition_time": 1e-2, "offset_x": 1e-3, "offset_y": 1e-3}
-
-
-def _forward_difference(fun, names: list[str], vector: np.ndarray, f0: np.ndarray) -> np.ndarray:
-    """Forward-difference Jacobian (for engines without sensitivities)."""
-    jac = np.empty((f0.size, len(vector)))
-    for k, value in enumerate(vector):
-        step = 1.5e-8 * max(abs(value), _TYPICAL.get(names[k], 1.0))
-        shifted = np.array(vector, float)
-        shifted[k] += step
-        jac[:, k] = (fun(shifted) - f0) / step
-    return jac
 
 
 def canonical(values: dict[str, float], phase_free: bool = True) -> dict[str, float]:
