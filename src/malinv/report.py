@@ -82,4 +82,4 @@ def fit_report(result, correlation_threshold: float = 0.5) -> str:
         lines.append(f"  correlated-residual intervals: Newey-West, {r.hac_bandwidth} lags")
     for text in r.warnings:
         lines.append(f"  warning: {text}")
-    return "\n".join(lines)
+    return "\n".join(line.rstrip() for line in lines)
