@@ -252,3 +252,23 @@ def test_no_output_is_written_unless_all_can_be(tmp_path, capsys):
     )
     assert code == 2 and not png.exists()
     assert "cannot write" in capsys.readouterr().err
+
+
+def test_correlated_residuals_widen_the_corrected_interval():
+    """AR(1) noise with rho = 0.8: the plain standard error is about sqrt((1 - rho) /
+    (1 + rho)) = 1/3 of the right one; the (prewhitened Newey-West) corrected one is not."""
+    from scipy.signal import lfilter
+
+    setup = Setup(load_missile("report-typical"))
+    t = default_times()
+    xy, _ = nozzle_track(setup, 3e-3, 0.7, 5.3, t)
+    rng = np.random.default_rng(21)
+    rho = 0.8
+    noise = lfilter([math.sqrt(1 - rho**2)], [1.0, -rho], rng.standard_normal((2, len(t))))
+    track = Track(t, xy[:, 0] + SIGMA * noise[0], xy[:, 1] + SIGMA * noise[1], "in")
+    result = fit(track)
+    white = fit(noisy_track(3e-3, 0.7, 5.3, seed=21))
+    for name in ("alpha", "phase", "spin"):
+        est = result.parameters[name]
+        assert 2.0 < est.stderr_hac / est.stderr < 4.5, name
+        assert 0.8 < white.parameters[name].stderr_hac / white.parameters[name].stderr < 1.25

@@ -3,9 +3,10 @@
 - Noise sigma from the residuals: ``sqrt(RSS / (N - p))`` for the least-squares loss,
   a median-absolute-deviation estimate for the robust losses.
 - Covariance from the Gauss-Newton information matrix: ``sigma^2 (J^T J)^-1``.
-- An interval corrected for correlated residuals: the Newey-West (Bartlett kernel)
-  sandwich ``B S B``, ``B = (J^T J)^-1``, ``S`` the long-run covariance of the
-  per-sample scores ``g_i = J_i^T r_i``, bandwidth by Andrews' AR(1) plug-in rule.
+- An interval corrected for correlated residuals: the sandwich ``B S B``,
+  ``B = (J^T J)^-1``, ``S`` the long-run covariance of the per-sample scores
+  ``g_i = J_i^T r_i`` by a prewhitened Newey-West (Bartlett kernel) estimate, the
+  bandwidth by Andrews' AR(1) plug-in rule.
 - Identifiability: a free parameter is reported as not identifiable when the data
   cannot determine it: it lies on a flat direction of the information matrix (a
   variance inflation beyond ``MAX_VIF``: it is fixed only in combination with other
@@ -109,8 +110,32 @@ def _pinv_scaled(jac: np.ndarray, rcond: float = 1e-13) -> tuple[np.ndarray, np.
     return inv / np.outer(scale, scale), scale
 
 
+def _lag_one(series: tuple[np.ndarray, ...]) -> float:
+    """Pooled lag-1 autocorrelation of residual series, clipped to +-0.97."""
+    rho = 0.0
+    for r in series:
+        denom = float(r[:-1] @ r[:-1])
+        if denom > 0:
+            rho += float(r[1:] @ r[:-1]) / denom / len(series)
+    return min(max(rho, -0.97), 0.97)
+
+
+def _bartlett(scores: np.ndarray, lags: int) -> np.ndarray:
+    meat = scores.T @ scores
+    for lag in range(1, lags + 1):
+        gamma = scores[lag:].T @ scores[:-lag]
+        meat += (1 - lag / (lags + 1)) * (gamma + gamma.T)
+    return meat
+
+
 def newey_west(jac: np.ndarray, residual: np.ndarray, n_samples: int) -> tuple[np.ndarray, int]:
-    """Newey-West sandwich covariance for residuals correlated in time.
+    """Sandwich covariance for residuals correlated in time (prewhitened Newey-West).
+
+    The per-sample scores ``g_i = J_i^T r_i`` are prewhitened with the residuals'
+    lag-1 autocorrelation rho (Andrews and Monahan, 1992), their long-run covariance
+    estimated with the Bartlett kernel (bandwidth by Andrews' AR(1) rule on the
+    whitened residuals) and recoloured by ``1 / (1 - rho)^2``. Without prewhitening
+    the Bartlett estimate is biased low when the correlation is strong.
 
     ``jac`` and ``residual`` stack the x rows then the y rows of ``n_samples``
     samples. Returns the covariance and the bandwidth (lags) used.
@@ -118,18 +143,12 @@ def newey_west(jac: np.ndarray, residual: np.ndarray, n_samples: int) -> tuple[n
     n, p = n_samples, jac.shape[1]
     rx, ry = residual[:n], residual[n:]
     scores = jac[:n] * rx[:, None] + jac[n:] * ry[:, None]
-    rho = 0.0
-    for r in (rx, ry):
-        denom = float(r[:-1] @ r[:-1])
-        if denom > 0:
-            rho += 0.5 * float(r[1:] @ r[:-1]) / denom
-    rho = min(max(rho, -0.97), 0.97)
-    a = 4 * rho**2 / ((1 - rho) ** 2 * (1 + rho) ** 2)
+    rho = _lag_one((rx, ry))
+    white = scores[1:] - rho * scores[:-1]
+    rho_w = _lag_one((rx[1:] - rho * rx[:-1], ry[1:] - rho * ry[:-1]))
+    a = 4 * rho_w**2 / ((1 - rho_w) ** 2 * (1 + rho_w) ** 2)
     lags = int(min(n // 4, math.ceil(1.1447 * (a * n) ** (1 / 3))))
-    meat = scores.T @ scores
-    for lag in range(1, lags + 1):
-        gamma = scores[lag:].T @ scores[:-lag]
-        meat += (1 - lag / (lags + 1)) * (gamma + gamma.T)
+    meat = _bartlett(white, lags) / (1 - rho) ** 2
     bread, _ = _pinv_scaled(jac)
     correction = 2 * n / max(2 * n - p, 1)
     return correction * bread @ meat @ bread, lags
