@@ -120,11 +120,6 @@ class Missile:
     source: str = field(default="", compare=False)
 
     @property
-    def nozzle_distance_m(self) -> float:
-        """Distance from the pivot to the nozzle exit, m."""
-        return -self.nozzle_z_m
-
-    @property
     def tables(self) -> tuple[Table, ...]:
         """Thrust, weight, CG, roll and transverse inertia tables, in that order."""
         return (
