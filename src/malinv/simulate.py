@@ -1,9 +1,10 @@
 """Integrate the model over a track's sample times, with or without sensitivities.
 
-The integration grid holds every sample time and every thrust or mass-property knot
-(shifted by the ignition time), so the scheme never steps across a jump or a kink;
-gaps wider than ``h_max`` are split into equal substeps. Nodes tied to a knot move with
-the ignition time, which makes the discrete solution differentiable in it too.
+The integration grid holds every thrust or mass-property knot (shifted by the ignition
+time), so the scheme never steps across a jump or a kink; gaps wider than ``h_max`` are
+split into equal substeps. The samples fall between steps and come from the scheme's
+7th-order dense output. Nodes tied to a knot move with the ignition time, which makes
+the discrete solution, and the interpolated samples, differentiable in it too.
 """
 
 from __future__ import annotations
