@@ -49,28 +49,53 @@ def test_round_trip_recovers_the_truth_within_its_interval(seed):
     assert result.noise_sigma == pytest.approx(0.02, rel=0.05)
 
 
+def _assert_global(track, units, truth, near_truth=True):
+    """The default fit is no worse than a local fit started at the truth, and (with
+    ``near_truth``) its spin lies within a few standard errors of the truth."""
+    alpha, phase, spin = truth
+    setup = Setup(load_missile("report-typical"), units=units)
+    result = fit(track, units=units)
+    residual = np.concatenate([result.x - result.x_fit, result.y - result.y_fit]) * INCH
+    cost = 0.5 * float(residual @ residual)
+    problem = _Problem(
+        setup, track.t, track.x, track.y, ["alpha", "phase", "spin"], dict(DEFAULT_VALUES)
+    )
+    start = dict(DEFAULT_VALUES, alpha=alpha, phase=phase, spin=spin)
+    at_truth = _solve(problem, start, "linear", 1.0)
+    assert cost <= at_truth.cost * (1 + 1e-6), (truth, result)
+    if near_truth:
+        est = result.parameters["spin"]
+        assert abs(est.value - spin) < 5 * est.stderr, (truth, result)
+
+
 def test_global_optimum_from_the_defaults_over_the_grid():
     """spin {0, 2, 5, 10, 15} rev/s x alpha {0.5, 1, 3, 5} mrad x four phases, noisy:
-    the default fit ends at the global optimum (no worse than a fit started at the
-    truth), with spin within a few standard errors of the truth."""
-    setup = Setup(load_missile("report-typical"))
+    the default fit ends at the global optimum."""
     grid = itertools.product(
         [0.0, 2.0, 5.0, 10.0, 15.0], [0.5e-3, 1e-3, 3e-3, 5e-3], [-2.5, -0.8, 0.6, 2.2]
     )
     for k, (spin, alpha, phase) in enumerate(grid):
         track = noisy_track(alpha, phase, spin, seed=100 + k)
-        result = fit(track)
-        residual = np.concatenate([result.x - result.x_fit, result.y - result.y_fit]) * INCH
-        cost = 0.5 * float(residual @ residual)
-        problem = _Problem(
-            setup, track.t, track.x, track.y, ["alpha", "phase", "spin"], dict(DEFAULT_VALUES)
+        _assert_global(track, "consistent", (alpha, phase, spin))
+
+
+def test_global_optimum_for_tracks_at_the_noise_level():
+    """In the report's arithmetic a small alpha at high spin moves the nozzle by about
+    the noise (0.02 in): the widened search on the full track still finds the global
+    optimum (which, at this signal level, need not lie near the truth)."""
+    setup = Setup(load_missile("report-typical"), units="report")
+    t = default_times()
+    grid = itertools.product([10.0, 15.0], [0.5e-3, 1e-3], [-2.5, -0.8, 0.6, 2.2])
+    for k, (spin, alpha, phase) in enumerate(grid):
+        xy, _ = nozzle_track(setup, alpha, phase, spin, t)
+        rng = np.random.default_rng(300 + k)
+        track = Track(
+            t,
+            xy[:, 0] + rng.normal(0, SIGMA, len(t)),
+            xy[:, 1] + rng.normal(0, SIGMA, len(t)),
+            "in",
         )
-        at_truth = _solve(
-            problem, dict(DEFAULT_VALUES, alpha=alpha, phase=phase, spin=spin), "linear", 1.0
-        )
-        assert cost <= at_truth.cost * (1 + 1e-6), (spin, alpha, phase, result)
-        est = result.parameters["spin"]
-        assert abs(est.value - spin) < 5 * est.stderr, (spin, alpha, phase, result)
+        _assert_global(track, "report", (alpha, phase, spin), near_truth=False)
 
 
 def test_a_spin_twenty_percent_off_needs_the_search():

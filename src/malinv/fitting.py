@@ -42,6 +42,7 @@ FULL_SCAN_REV_S = 20.0
 MAX_SPIN_REV_S = 50.0
 POOR_FIT_CHI2 = 1.2
 POLISH_MARGIN = 0.1
+WEAK_SIGNAL_RATIO = 10.0
 N_STARTS = 3
 SCAN_SAMPLES = 300
 
@@ -507,12 +508,25 @@ def _local_fits(coarse: _Problem, starts: list[dict[str, float]], loss: str, f_s
     return sorted(out, key=lambda sol: sol.cost)
 
 
+def _signal_energy(problem: _Problem) -> float:
+    """Sum of squares of the track about the rest position (the offsets), m^2."""
+    n = len(problem.t)
+    x, y = problem.data[:n], problem.data[n:]
+    if "offset_x" in problem.free or "offset_y" in problem.free:
+        x, y = x - x.mean(), y - y.mean()
+    else:
+        x, y = x - problem.values["offset_x"], y - problem.values["offset_y"]
+    return float(x @ x + y @ y)
+
+
 def search(problem: _Problem, loss: str, f_scale: float, n_starts: int, sigma_d: float):
     """Global search: profile scan, then local fits on a decimated track.
 
     If the best local fit leaves residuals well above the noise (mean square
-    residual over ``POOR_FIT_CHI2`` times the difference-based noise variance), the
-    scan is widened to +-20 rev/s.
+    residual over ``POOR_FIT_CHI2`` times the difference-based noise variance), or the
+    track barely rises above the noise (its energy about the rest position less than
+    ``WEAK_SIGNAL_RATIO`` times the residual sum of squares: noise lines then compete
+    with the spiral's in the spectrum), the scan is widened to +-20 rev/s.
 
     Returns the local fits (best first), the decimated problem they were solved on,
     and the number of starts tried.
@@ -522,12 +536,18 @@ def search(problem: _Problem, loss: str, f_scale: float, n_starts: int, sigma_d:
     starts = initial_guesses(coarse, trial_spins(problem), sigma_d, n_starts)
     fits = _local_fits(coarse, starts, loss, f_scale)
     n_tried = len(starts)
-    poor = not fits or (
-        2 * fits[0].cost / len(coarse.data) > POOR_FIT_CHI2 * max(sigma_d, 1e-12) ** 2
-        and "spin" in problem.free
-    )
-    if poor:
-        wide = initial_guesses(coarse, trial_spins(problem, wide=True), sigma_d, n_starts)
+    if not fits:
+        poor = weak = True
+    else:
+        rss = 2 * fits[0].cost
+        poor = rss / len(coarse.data) > POOR_FIT_CHI2 * max(sigma_d, 1e-12) ** 2
+        weak = _signal_energy(coarse) < WEAK_SIGNAL_RATIO * rss
+    if (poor or weak) and "spin" in problem.free:
+        # A weak spiral needs the whole track to stand out of the noise in the scan.
+        scan = problem if weak else coarse
+        wide = initial_guesses(
+            scan, trial_spins(problem, wide=True), sigma_d, 2 * n_starts if weak else n_starts
+        )
         fits = sorted(fits + _local_fits(coarse, wide, loss, f_scale), key=lambda f: f.cost)
         n_tried += len(wide)
     if not fits:
