@@ -89,7 +89,8 @@ class CountingEngine:
     """``baseline_simulate`` in the engine interface of :class:`malinv.fitting._Problem`.
 
     Returns ``(xy (n, 2) m, None)``; ``h_max`` is accepted and ignored (``solve_ivp``
-    chooses its own steps). Counts its calls in ``calls``.
+    chooses its own steps); there are no sensitivities (``jacobian`` must be False).
+    Counts its calls in ``calls``.
     """
 
     def __init__(self) -> None:
@@ -104,8 +105,11 @@ class CountingEngine:
         t_s: np.ndarray,
         ignition_time: float = 0.0,
         thrust_scale: float = 1.0,
+        jacobian: bool = False,
         h_max: float | None = None,
     ) -> tuple[np.ndarray, None]:
+        if jacobian:
+            raise ValueError("the baseline engine has no sensitivities")
         self.calls += 1
         x, y = baseline_simulate(setup, alpha, phase, spin, t_s, ignition_time, thrust_scale)
         return np.stack([x, y], axis=1), None

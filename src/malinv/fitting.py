@@ -130,20 +130,30 @@ class _Problem:
         self._key: bytes | None = None
         self._cache: tuple[np.ndarray, np.ndarray] | None = None
 
-    def track(self, values: dict[str, float], t_s: np.ndarray | None = None) -> np.ndarray:
-        """Model nozzle X, Y (m, without offsets) for parameter ``values``."""
+    def _run(
+        self, values: dict[str, float], t_s: np.ndarray, jacobian: bool
+    ) -> tuple[np.ndarray, np.ndarray | None]:
         v = values
-        xy, _ = self.engine(
+        return self.engine(
             self.setup,
             v["alpha"],
             v["phase"],
             v["spin"],
-            self.t if t_s is None else t_s,
+            t_s,
             v["ignition_time"],
             v["thrust_scale"],
+            jacobian=jacobian,
             h_max=self.h_max,
         )
-        return xy
+
+    def track(self, values: dict[str, float], t_s: np.ndarray | None = None) -> np.ndarray:
+        """Model nozzle X, Y (m, without offsets) for parameter ``values``."""
+        return self._run(values, self.t if t_s is None else t_s, jacobian=False)[0]
+
+    def _residual(self, values: dict[str, float], xy: np.ndarray) -> np.ndarray:
+        """Model track plus offsets, minus the data."""
+        offset = (values["offset_x"], values["offset_y"])
+        return np.concatenate([xy[:, 0] + offset[0], xy[:, 1] + offset[1]]) - self.data
 
     def subset(self, index: np.ndarray, coarse: bool = True) -> _Problem:
         """The same problem on the samples ``index`` (solved to looser tolerances)."""
@@ -171,20 +181,9 @@ class _Problem:
         if key == self._key and self._cache is not None:
             return self._cache
         v = self.full(vector)
-        xy, jac5 = self.engine(
-            self.setup,
-            v["alpha"],
-            v["phase"],
-            v["spin"],
-            self.t,
-            v["ignition_time"],
-            v["thrust_scale"],
-            jacobian=True,
-            h_max=self.h_max,
-        )
+        xy, jac5 = self._run(v, self.t, jacobian=True)
         n = len(self.t)
-        model_xy = np.concatenate([xy[:, 0] + v["offset_x"], xy[:, 1] + v["offset_y"]])
-        residual = model_xy - self.data
+        residual = self._residual(v, xy)
         jac = np.zeros((2 * n, len(self.free)))
         for k, name in enumerate(self.free):
             if name == "offset_x":
@@ -203,9 +202,7 @@ class _Problem:
     def residual_only(self, vector: np.ndarray) -> np.ndarray:
         """Residuals from one plain integration (no sensitivities)."""
         v = self.full(vector)
-        xy = self.track(v)
-        model_xy = np.concatenate([xy[:, 0] + v["offset_x"], xy[:, 1] + v["offset_y"]])
-        return model_xy - self.data
+        return self._residual(v, self.track(v))
 
     def residual(self, vector: np.ndarray) -> np.ndarray:
         if not self.exact_jacobian:
@@ -628,14 +625,12 @@ def fit(
     m = load_missile(missile)
     if loss not in LOSSES:
         raise InputError("fit", "loss", f"expected one of {', '.join(LOSSES)}, got {loss!r}")
-    fixed = dict(fixed or {})
-    fixed_names = expand_names(list(fixed), "fixed")
     fixed_si = {}
-    for key, value in fixed.items():
+    for key, value in (fixed or {}).items():
         for name in expand_names([key], "fixed"):
             fixed_si[name] = value * (tr.length_factor if name.startswith("offset") else 1.0)
     free_names = [
-        n for n in expand_names(list(DEFAULT_FREE) + list(free), "free") if n not in fixed_names
+        n for n in expand_names(list(DEFAULT_FREE) + list(free), "free") if n not in fixed_si
     ]
     values = dict(DEFAULT_VALUES)
     values.update(fixed_si)
