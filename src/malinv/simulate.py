@@ -67,6 +67,13 @@ class Setup:
         return self.missile.segments()
 
 
+def step_params(
+    alpha: float, phase: float, ignition_time: float, thrust_scale: float
+) -> np.ndarray:
+    """The model's differentiated parameters ``p`` (rad, rad, s, 1)."""
+    return np.array([alpha, phase, ignition_time, thrust_scale], dtype=float)
+
+
 def initial_state(spin_rev_s: float) -> np.ndarray:
     """Hanging straight down, at rest but for the spin (rev/s)."""
     return np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, TWO_PI * spin_rev_s])
@@ -290,7 +297,7 @@ class SimulationResult:
         """
         setup = Setup(self.missile, self.units, self.inertia_rate_terms)
         pr = self.params
-        p = np.array([pr["alpha"], pr["phase"], pr["ignition_time"], pr["thrust_scale"]])
+        p = step_params(pr["alpha"], pr["phase"], pr["ignition_time"], pr["thrust_scale"])
         x_dot = state_derivative(setup, self.state, self.t, p)
         return nutation_rates(self.state, x_dot)
 
@@ -363,7 +370,7 @@ def simulate(
     if t_s.ndim != 1 or t_s.size == 0 or np.any(np.diff(t_s) <= 0) or not np.all(np.isfinite(t_s)):
         raise InputError("simulate", "t", "sample times must be finite and strictly increasing")
     x0 = initial_state(values[2])
-    p = np.array([values[0], values[1], values[3], values[4]])
+    p = step_params(values[0], values[1], values[3], values[4])
     states = run(setup, x0, p, t_s, h_max)
     q = states[:, :4]
     xy = nozzle_xy(q, m.nozzle_z_m)
@@ -519,7 +526,7 @@ def nozzle_track(
         (n, 2, 5) in m per (rad, rad, rev/s, s, 1), or None.
     """
     x0 = initial_state(spin)
-    p = np.array([alpha, phase, ignition_time, thrust_scale])
+    p = step_params(alpha, phase, ignition_time, thrust_scale)
     if not jacobian:
         states = run(setup, x0, p, t_s, h_max)
         return nozzle_xy(states[:, :4], setup.missile.nozzle_z_m), None
