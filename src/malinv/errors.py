@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 
 class InputError(ValueError):
     """Bad input: a file, a field or a command-line value that malinv cannot use.
@@ -30,3 +32,11 @@ class InputError(ValueError):
 
 class ComputationError(RuntimeError):
     """The computation could not give an answer (command-line exit status 1)."""
+
+
+def finite(source: str, name: str, value: float) -> float:
+    """``value`` as a float, or an :class:`InputError` naming ``name`` if not finite."""
+    number = float(value)
+    if not math.isfinite(number):
+        raise InputError(source, name, f"must be a finite number, got {number}")
+    return number

@@ -44,7 +44,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .errors import InputError
+from .errors import finite
 
 DT_S = 1e-4  # T, the integration step
 STEPS_PER_ROW = 20  # J
@@ -109,13 +109,6 @@ def _cos(x: float) -> float:
     return math.cos(x) if math.isfinite(x) else math.nan
 
 
-def _check_finite(name: str, value: float) -> float:
-    value = float(value)
-    if not math.isfinite(value):
-        raise InputError("listing", name, f"must be a finite number, got {value}")
-    return value
-
-
 def listing_steps(
     alpha: float,
     spin: float = 0.0,
@@ -138,10 +131,10 @@ def listing_steps(
     ListingStep
         The state after each of the ``ROWS * STEPS_PER_ROW`` = 10000 steps.
     """
-    a = _check_finite("alpha", alpha)
-    c2 = _check_finite("m1_segment2_coefficient", m1_segment2_coefficient)
+    a = finite("listing", "alpha", alpha)
+    c2 = finite("listing", "m1_segment2_coefficient", m1_segment2_coefficient)
     a1 = a2 = a3 = a4 = a5 = a6 = a7 = a9 = 0.0
-    a8 = 2.0 * math.pi * _check_finite("spin", spin)
+    a8 = 2.0 * math.pi * finite("listing", "spin", spin)
     # Zeroed by the listing and never set again: I2, I4 (inertia rates), M2, M3.
     i1 = i2 = i3 = i4 = 0.0
     m2 = m3 = m4 = 0.0

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import _compiled, model, units
-from .errors import InputError
+from .errors import InputError, finite
 from .missile import Missile, load_missile
 
 UNIT_SYSTEMS = ("consistent", "report")
@@ -309,13 +309,6 @@ class SimulationResult:
         )
 
 
-def _check_number(name: str, value: float) -> float:
-    value = float(value)
-    if not math.isfinite(value):
-        raise InputError("simulate", name, f"must be a finite number, got {value}")
-    return value
-
-
 def simulate(
     missile: Missile | str,
     alpha: float,
@@ -363,7 +356,7 @@ def simulate(
     setup = Setup(m, units, inertia_rate_terms)
     names = ("alpha", "phase", "spin", "ignition_time", "thrust_scale")
     values = [
-        _check_number(n, v)
+        finite("simulate", n, v)
         for n, v in zip(names, (alpha, phase, spin, ignition_time, thrust_scale), strict=True)
     ]
     t_s = default_times() if t is None else np.asarray(t, float)
