@@ -38,6 +38,7 @@ import scipy
 
 import malinv
 from baseline import baseline_simulate
+from malinv.integrator import StepControl
 from malinv.simulate import Setup, default_times
 from malinv.units import INCH_M
 
@@ -133,7 +134,8 @@ def bench_case(setup: Setup, t: np.ndarray, alpha: float, phase: float, spin: fl
     """
 
     def run_malinv(h_max: float | None = None) -> malinv.SimulationResult:
-        return malinv.simulate(setup.missile, alpha, phase, spin, t=t, h_max=h_max)
+        control = None if h_max is None else StepControl(h_max_s=h_max)
+        return malinv.simulate(setup.missile, alpha, phase, spin, t=t, control=control)
 
     def run_baseline(
         rtol: float = BASELINE_RTOL, atol: float = BASELINE_ATOL, split: bool = False

@@ -8,6 +8,7 @@ import pytest
 
 from conftest import load_reference, reference_cases
 from malinv import load_missile, simulate
+from malinv.integrator import StepControl
 from malinv.simulate import Setup, nozzle_track
 from malinv.units import INCH_M
 
@@ -34,6 +35,11 @@ def test_reference_tracks(case):
     assert np.abs(result.spin - ref[:, 4]).max() < 1e-9
 
 
+def _pure(h_max_s: float) -> StepControl:
+    """Panels of ``h_max_s`` exactly, with no rotation limit: the bare scheme."""
+    return StepControl(h_max_s=h_max_s, max_turn_rad=float("inf"))
+
+
 @pytest.mark.parametrize(
     ("missile", "spin"), [("report-typical", 5.0), ("report-square-wave", 15.0)]
 )
@@ -43,10 +49,10 @@ def test_error_falls_at_eighth_order(missile, spin):
     setup = Setup(load_missile(missile))
     t = np.arange(1, 25) * 0.05
     args = (3e-3, 0.3, spin, t)
-    ref, _ = nozzle_track(setup, *args, ignition_time=0.013, h_max=2e-4)
+    ref, _ = nozzle_track(setup, *args, ignition_time=0.013, control=_pure(2e-4))
     steps = [0.05, 0.025, 0.0125, 0.00625]
     errors = [
-        np.abs(nozzle_track(setup, *args, ignition_time=0.013, h_max=h)[0] - ref).max()
+        np.abs(nozzle_track(setup, *args, ignition_time=0.013, control=_pure(h))[0] - ref).max()
         for h in steps
     ]
     orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))

@@ -34,6 +34,10 @@ class ComputationError(RuntimeError):
     """The computation could not give an answer (command-line exit status 1)."""
 
 
+class MalinvWarning(UserWarning):
+    """A caveat malinv raises itself (the command line prints it as one line)."""
+
+
 def finite(source: str, name: str, value: float) -> float:
     """``value`` as a float, or an :class:`InputError` naming ``name`` if not finite."""
     number = float(value)

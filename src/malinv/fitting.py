@@ -29,6 +29,7 @@ import numpy as np
 
 from . import model
 from .errors import ComputationError, InputError
+from .integrator import StepControl
 from .missile import Missile, load_missile
 from .parameters import ALIASES, DEFAULT_FREE, DEFAULT_VALUES, PARAMETERS
 from .result import FitResult, build_result
@@ -113,7 +114,7 @@ class _Problem:
         y_m: np.ndarray,
         free: list[str],
         values: dict[str, float],
-        h_max: float | None = None,
+        control: StepControl | None = None,
         engine=nozzle_track,
         coarse: bool = False,
         exact_jacobian: bool = True,
@@ -126,7 +127,8 @@ class _Problem:
         self.data = np.concatenate([x_m, y_m])
         self.free = free
         self.values = dict(values)
-        self.h_max = h_max
+        self.control = control
+        self.directions = tuple(n for n in free if n in model.SENS_NAMES)
         self._key: bytes | None = None
         self._cache: tuple[np.ndarray, np.ndarray] | None = None
 
@@ -134,6 +136,12 @@ class _Problem:
         self, values: dict[str, float], t_s: np.ndarray, jacobian: bool
     ) -> tuple[np.ndarray, np.ndarray | None]:
         v = values
+        try:
+            return self._engine_call(v, t_s, jacobian)
+        except ComputationError as exc:
+            raise FloatingPointError(str(exc)) from None
+
+    def _engine_call(self, v, t_s, jacobian):
         return self.engine(
             self.setup,
             v["alpha"],
@@ -142,8 +150,8 @@ class _Problem:
             t_s,
             v["ignition_time"],
             v["thrust_scale"],
-            jacobian=jacobian,
-            h_max=self.h_max,
+            jacobian=self.directions if jacobian else False,
+            control=self.control,
         )
 
     def track(self, values: dict[str, float], t_s: np.ndarray | None = None) -> np.ndarray:
@@ -165,7 +173,7 @@ class _Problem:
             self.data[n:][index],
             self.free,
             self.values,
-            self.h_max,
+            self.control,
             self.engine,
             coarse,
             self.exact_jacobian,
@@ -191,7 +199,7 @@ class _Problem:
             elif name == "offset_y":
                 jac[n:, k] = 1.0
             else:
-                column = model.SENS_NAMES.index(name)
+                column = self.directions.index(name)
                 jac[:n, k] = jac5[:, 0, column]
                 jac[n:, k] = jac5[:, 1, column]
         if not np.all(np.isfinite(residual)) or not np.all(np.isfinite(jac)):
@@ -480,13 +488,13 @@ class FitOptions:
         Local fits started from the best trial spins.
     hac
         Also compute intervals corrected for correlated residuals (Newey-West).
-    h_max
-        Largest integration step, s (default: the model's choice).
+    control
+        Step control of the integrator (default: the model's choice).
     """
 
     n_starts: int = N_STARTS
     hac: bool = True
-    h_max: float | None = None
+    control: StepControl | None = None
 
 
 def _decimated(problem: _Problem, target: int) -> _Problem:
@@ -635,7 +643,7 @@ def fit(
     values = dict(DEFAULT_VALUES)
     values.update(fixed_si)
     setup = Setup(m, units, inertia_rate_terms)
-    problem = _Problem(setup, tr.t, tr.x, tr.y, free_names, values, opts.h_max)
+    problem = _Problem(setup, tr.t, tr.x, tr.y, free_names, values, opts.control)
     if not free_names:
         raise InputError("fit", "--fix", "every parameter is fixed: nothing to estimate")
 

@@ -59,8 +59,6 @@ CONST_NAMES = (
     "gravity_m_s2",
 )
 N_CONST = len(CONST_NAMES)
-# Step parameters feed sensitivity columns 0, 1, 3, 4 (spin enters the initial state).
-_PARAM_TO_SENS = ((0, 0), (1, 1), (2, 3), (3, 4))
 
 
 def _cross(a: ca.SX, b: ca.SX) -> ca.SX:
@@ -223,17 +221,24 @@ def is_ideal(c: object) -> bool:
     return all(float(c[i]) == 0.0 for i in IDEAL_ZERO)  # type: ignore[index]
 
 
-def build_functions(ideal: bool = False) -> list[ca.Function]:
-    """CasADi functions of the model: the step, its sensitivity step, the rhs.
+# Sensitivity directions of the compiled step variants. ``sens5`` carries all five;
+# ``sens2`` (alpha, spin) serves the default fit on an ideal stand, where the phase
+# sensitivity follows from the rotational symmetry (see malinv.integrator).
+SENS_VARIANTS = {"sens5": SENS_NAMES, "sens2": ("alpha", "spin")}
+_PARAM_INDEX = {"alpha": 0, "phase": 1, "ignition_time": 2, "thrust_scale": 3}
+
+
+def build_functions(ideal: bool = False) -> dict[str, ca.Function]:
+    """CasADi functions of the model: the step, its sensitivity steps, the rhs.
 
     With ``ideal`` the constants in ``IDEAL_ZERO`` are taken as zero (the inputs stay,
     unused), which makes a smaller, faster function for the common case.
 
     - ``step(x, p, c, d) -> (x_next, vec(F))``, F the dense-output coefficients;
-    - ``step_sens(z, p, c, d) -> (z_next, [vec(F); vec(dF)])`` with
-      ``z = [x; vec(S)]``, S the 7 x 5 sensitivity of x to (alpha, phase, spin, t_ign,
-      thrust_scale), propagated as the exact derivative of the discrete step, and dF
-      (49 x 5) the derivative of F along the same directions;
+    - ``sens5``, ``sens2`` ``(z, p, c, d) -> (z_next, [vec(F); vec(dF)])`` with
+      ``z = [x; vec(S)]``, S the 7 x k sensitivity of x along the directions of
+      ``SENS_VARIANTS`` (spin enters through the initial S), propagated as the exact
+      derivative of the discrete step, and dF (49 x k) the derivative of F along them;
     - ``rhs(x, t, p, c, d) -> x_dot`` at track time t (for derived outputs).
     """
     x = ca.SX.sym("x", N_STATE)
@@ -242,29 +247,34 @@ def build_functions(ideal: bool = False) -> list[ca.Function]:
     d = ca.SX.sym("d", N_STEP_DATA)
     c = ca.vertcat(*[0 if ideal and i in IDEAL_ZERO else c_in[i] for i in range(N_CONST)])
     x_next, dense = rk_step(x, p, c, d)
-    step = ca.Function(
-        "step", [x, p, c_in, d], [x_next, ca.vec(dense)], ["x", "p", "c", "d"], ["x_next", "F"]
-    )
-
-    sens = ca.SX.sym("S", N_STATE, N_SENS)
-    seed_p = ca.SX.zeros(N_PARAM, N_SENS)
-    for i_param, i_sens in _PARAM_TO_SENS:
-        seed_p[i_param, i_sens] = 1
-    seeds = ca.vertcat(sens, seed_p)
-    sens_next = ca.jtimes(x_next, ca.vertcat(x, p), seeds)
-    dense_sens = ca.jtimes(ca.vec(dense), ca.vertcat(x, p), seeds)
-    z = ca.vertcat(x, ca.vec(sens))
-    z_next = ca.vertcat(x_next, ca.vec(sens_next))
-    step_sens = ca.Function(
-        "step_sens",
-        [z, p, c_in, d],
-        [z_next, ca.vertcat(ca.vec(dense), ca.vec(dense_sens))],
-        ["z", "p", "c", "d"],
-        ["z_next", "F"],
-    )
+    out = {
+        "step": ca.Function(
+            "step", [x, p, c_in, d], [x_next, ca.vec(dense)], ["x", "p", "c", "d"], ["x_next", "F"]
+        )
+    }
+    for name, directions in SENS_VARIANTS.items():
+        k = len(directions)
+        sens = ca.SX.sym("S", N_STATE, k)
+        seed_p = ca.SX.zeros(N_PARAM, k)
+        for j, direction in enumerate(directions):
+            if direction in _PARAM_INDEX:
+                seed_p[_PARAM_INDEX[direction], j] = 1
+        seeds = ca.vertcat(sens, seed_p)
+        sens_next = ca.jtimes(x_next, ca.vertcat(x, p), seeds)
+        dense_sens = ca.jtimes(ca.vec(dense), ca.vertcat(x, p), seeds)
+        z = ca.vertcat(x, ca.vec(sens))
+        out[name] = ca.Function(
+            name,
+            [z, p, c_in, d],
+            [ca.vertcat(x_next, ca.vec(sens_next)), ca.vertcat(ca.vec(dense), ca.vec(dense_sens))],
+            ["z", "p", "c", "d"],
+            ["z_next", "F"],
+        )
 
     t = ca.SX.sym("t")
     tau = t - p[2]
     x_dot = rhs(x, tau, p, c, d[4:])
-    rhs_fn = ca.Function("rhs", [x, t, p, c_in, d], [x_dot], ["x", "t", "p", "c", "d"], ["x_dot"])
-    return [step, step_sens, rhs_fn]
+    out["rhs"] = ca.Function(
+        "rhs", [x, t, p, c_in, d], [x_dot], ["x", "t", "p", "c", "d"], ["x_dot"]
+    )
+    return out

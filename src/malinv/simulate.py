@@ -1,10 +1,8 @@
-"""Integrate the model over a track's sample times, with or without sensitivities.
+"""Simulate a firing: the nozzle track and the state at sample times, with sensitivities.
 
-The integration grid holds every thrust or mass-property knot (shifted by the ignition
-time), so the scheme never steps across a jump or a kink; gaps wider than ``h_max`` are
-split into equal substeps. The samples fall between steps and come from the scheme's
-7th-order dense output. Nodes tied to a knot move with the ignition time, which makes
-the discrete solution, and the interpolated samples, differentiable in it too.
+The numerical work is in :mod:`malinv.integrator`; this module sets up a run (the
+missile's constants and segments, the initial state, the parameters), picks the
+compiled variant and turns the driver's output into tracks, states and Jacobians.
 """
 
 from __future__ import annotations
@@ -14,14 +12,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import _compiled, model, units
+from . import _compiled, integrator, model, units
 from .errors import InputError, finite
+from .integrator import DEFAULT_CONTROL, StepControl, nozzle_xy
 from .missile import Missile, load_missile
 
 UNIT_SYSTEMS = ("consistent", "report")
 REPORT_MOMENT_FACTOR = units.INCH_M / units.FOOT_M  # in-lb / slug-in^2 taken as rad/s^2
-DEFAULT_H_MAX_S = 0.01
-MAX_ROTATION_PER_STEP_RAD = 0.2
 TWO_PI = 2.0 * math.pi
 
 
@@ -66,6 +63,21 @@ class Setup:
         """The missile's knots and per-interval coefficients (:meth:`Missile.segments`)."""
         return self.missile.segments()
 
+    @property
+    def ideal(self) -> bool:
+        """No pivot damping or friction and no CG offset (the smaller compiled model)."""
+        return model.is_ideal(self.constants())
+
+    def variant(self, directions: tuple[str, ...] = ()) -> tuple[str, tuple[str, ...]]:
+        """The compiled step for these sensitivity ``directions``, and the directions
+        it integrates (the rest follow from symmetry, see :func:`nozzle_track`)."""
+        suffix = "_ideal" if self.ideal else ""
+        if not directions:
+            return "step" + suffix, ()
+        if self.ideal and set(directions) <= {"alpha", "phase", "spin"}:
+            return "sens2_ideal", model.SENS_VARIANTS["sens2"]
+        return "sens5" + suffix, model.SENS_VARIANTS["sens5"]
+
 
 def step_params(
     alpha: float, phase: float, ignition_time: float, thrust_scale: float
@@ -77,171 +89,6 @@ def step_params(
 def initial_state(spin_rev_s: float) -> np.ndarray:
     """Hanging straight down, at rest but for the spin (rev/s)."""
     return np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, TWO_PI * spin_rev_s])
-
-
-@dataclass(frozen=True)
-class Grid:
-    """Integration steps and where each sample falls among them.
-
-    Attributes
-    ----------
-    data
-        (N_STEP_DATA, n_steps) per-step data for the model.
-    step
-        For each sample, the step it falls in (-1: at or before the start, where the
-        initial state holds).
-    frac
-        The sample's fraction of that step, in [0, 1].
-    dfrac_dign
-        d(frac)/d(ignition_time), 1/s: nonzero where the step's ends move with the
-        thrust knots.
-    """
-
-    data: np.ndarray
-    step: np.ndarray
-    frac: np.ndarray
-    dfrac_dign: np.ndarray
-
-
-def build_grid(
-    t_s: np.ndarray,
-    ignition_time_s: float,
-    knots_s: np.ndarray,
-    coeffs: np.ndarray,
-    h_max_s: float,
-    t0_s: float = 0.0,
-) -> Grid:
-    """Integration steps from ``t0_s`` to the last sample time.
-
-    The steps split at every thrust or mass-property knot (table time plus the
-    ignition time) and are at most ``h_max_s`` long; the samples fall between them
-    and are reported through the scheme's dense output.
-    """
-    t_end = float(t_s[-1])
-    knot_t = knots_s + ignition_time_s
-    inside = (knot_t > t0_s) & (knot_t < t_end)
-    # Fixed points (u, v) at time u + v * t_ign: the start, the knots, the end.
-    u = np.concatenate([[t0_s], knots_s[inside], [t_end]])
-    v = np.concatenate([[0.0], np.ones(inside.sum()), [0.0]])
-    if t_end <= t0_s:
-        u, v = u[:1], v[:1]
-    order = np.argsort(u + v * ignition_time_s, kind="stable")
-    u, v = u[order], v[order]
-    gaps = np.diff(u + v * ignition_time_s)
-    n_sub = np.maximum(1, np.ceil(gaps / h_max_s - 1e-9)).astype(int)
-    first = np.repeat(np.arange(len(gaps)), n_sub)
-    offset = np.arange(n_sub.sum()) - np.repeat(np.cumsum(n_sub) - n_sub, n_sub)
-    frac = offset / n_sub[first]
-    du, dv = np.diff(u), np.diff(v)
-    t_u = u[first] + frac * du[first]
-    t_v = v[first] + frac * dv[first]
-    h_u = du[first] / n_sub[first]
-    h_v = dv[first] / n_sub[first]
-    start = t_u + t_v * ignition_time_s
-    h = h_u + h_v * ignition_time_s
-    mid_tau = start + 0.5 * h - ignition_time_s
-    segment = coeffs[np.searchsorted(knots_s, mid_tau, side="right")]
-    data = np.vstack([t_u, t_v, h_u, h_v, segment.T])
-
-    after = t_s > t0_s
-    if len(start) == 0:
-        after[:] = False
-    step = np.where(after, np.clip(np.searchsorted(start, t_s, side="right") - 1, 0, None), -1)
-    i = np.maximum(step, 0)
-    if len(start) == 0:
-        return Grid(data, step, np.zeros(len(t_s)), np.zeros(len(t_s)))
-    h_i = np.where(after, h[i], 1.0)
-    sample_frac = np.where(after, np.clip((t_s - start[i]) / h_i, 0.0, 1.0), 0.0)
-    dfrac = np.where(after, -(t_v[i] + sample_frac * h_v[i]) / h_i, 0.0)
-    return Grid(data, step, sample_frac, dfrac)
-
-
-def integrate(
-    x0: np.ndarray,
-    p: np.ndarray,
-    c: np.ndarray,
-    data: np.ndarray,
-    sens0: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Run the compiled chunks over all steps.
-
-    Returns
-    -------
-    ends
-        The state after each step, (n_steps, 7), or with ``sens0`` (7, 5) the
-        augmented state (n_steps, 7 + 35): state, then the sensitivity matrix in
-        column-major order.
-    dense
-        The dense-output coefficients of each step, (n_steps, 49) or, with
-        sensitivities, (n_steps, 49 + 245) (see :func:`malinv.model.build_functions`).
-    """
-    fns = _compiled.functions()
-    suffix = "_ideal" if model.is_ideal(c) else ""
-    chunk = _compiled.CHUNK
-    n = data.shape[1]
-    n_pad = -n % chunk
-    if n_pad:
-        pad = np.repeat(data[:, -1:], n_pad, axis=1)
-        pad[2:4] = 0.0  # zero-length steps: the state stays put
-        data = np.hstack([data, pad])
-    if sens0 is None:
-        fn, z0 = fns["chunk" + suffix], np.asarray(x0, float)
-    else:
-        fn, z0 = fns["chunk_sens" + suffix], np.concatenate([x0, sens0.ravel(order="F")])
-    # Evaluate on our own contiguous buffers (row-major (steps, k) arrays hold the
-    # column-major (k, steps) CasADi matrices): no conversions, no copies.
-    steps = np.ascontiguousarray(data.T)
-    params = np.ascontiguousarray(np.tile(np.asarray(p, float), (chunk, 1)))
-    consts = np.ascontiguousarray(np.tile(np.asarray(c, float), (chunk, 1)))
-    ends = np.empty((steps.shape[0], z0.size))
-    dense = np.empty((steps.shape[0], fn.size1_out(1)))
-    buffer, evaluate = fn.buffer()
-    buffer.set_arg(1, memoryview(params))
-    buffer.set_arg(2, memoryview(consts))
-    z = z0
-    for begin in range(0, steps.shape[0], chunk):
-        block = slice(begin, begin + chunk)
-        buffer.set_arg(0, memoryview(z))
-        buffer.set_arg(3, memoryview(steps[block]))
-        buffer.set_res(0, memoryview(ends[block]))
-        buffer.set_res(1, memoryview(dense[block]))
-        evaluate()
-        if buffer.ret() != 0:
-            raise FloatingPointError("the compiled model failed to evaluate")
-        z = ends[begin + chunk - 1]
-    return ends[:n], dense[:n]
-
-
-def interpolate(coeffs: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The dense-output polynomial and its derivative at step fractions ``s``.
-
-    ``coeffs`` is (n, 7, ...): F0..F6 of each sample's step; returns the increment
-    over the step's start state and its derivative in ``s`` (per unit fraction),
-    each (n, ...).
-    """
-    shape = (-1,) + (1,) * (coeffs.ndim - 2)
-    s = s.reshape(shape)
-    value = np.zeros_like(coeffs[:, 0])
-    slope = np.zeros_like(value)
-    for k, f in enumerate(coeffs.transpose(1, 0, *range(2, coeffs.ndim))[::-1]):
-        value = value + f
-        factor, dfactor = (s, 1.0) if k % 2 == 0 else (1.0 - s, -1.0)
-        slope = slope * factor + value * dfactor
-        value = value * factor
-    return value, slope
-
-
-def nozzle_xy(q: np.ndarray, nozzle_z_m: float) -> np.ndarray:
-    """Inertial X, Y (m) of the nozzle exit for quaternions ``q`` (n, 4)."""
-    w, x, y, z = q.T
-    return nozzle_z_m * np.stack([2 * (x * z + w * y), 2 * (y * z - w * x)], axis=-1)
-
-
-def nozzle_xy_jacobian(q: np.ndarray, nozzle_z_m: float) -> np.ndarray:
-    """d(X, Y)/dq, shape (n, 2, 4)."""
-    w, x, y, z = q.T
-    jac = np.stack([np.stack([y, z, w, x], axis=-1), np.stack([-x, -w, z, y], axis=-1)], axis=1)
-    return 2.0 * nozzle_z_m * jac
 
 
 def nutation(q: np.ndarray) -> np.ndarray:
@@ -319,7 +166,7 @@ def simulate(
     units: str = "consistent",
     thrust_scale: float = 1.0,
     inertia_rate_terms: bool = False,
-    h_max: float | None = None,
+    control: StepControl | None = None,
 ) -> SimulationResult:
     """Simulate a firing on the stand.
 
@@ -344,13 +191,19 @@ def simulate(
         Factor on the thrust curve.
     inertia_rate_terms
         Include the report's dI/dt terms (eqs. 14-16).
-    h_max
-        Largest integration step, s; default 10 ms, or less at high spin (the
-        body turns at most 0.2 rad a step).
+    control
+        Step control (:class:`malinv.integrator.StepControl`; the default keeps the
+        track within its stated tolerance).
 
     Returns
     -------
     SimulationResult
+
+    Raises
+    ------
+    ComputationError
+        If the motion cannot be integrated (a state becomes non-finite, or it would
+        need more steps than the step control allows).
     """
     m = load_missile(missile)
     setup = Setup(m, units, inertia_rate_terms)
@@ -364,7 +217,7 @@ def simulate(
         raise InputError("simulate", "t", "sample times must be finite and strictly increasing")
     x0 = initial_state(values[2])
     p = step_params(values[0], values[1], values[3], values[4])
-    states = run(setup, x0, p, t_s, h_max)
+    states, _ = run(setup, x0, p, t_s, control)
     q = states[:, :4]
     xy = nozzle_xy(q, m.nozzle_z_m)
     return SimulationResult(
@@ -381,12 +234,63 @@ def simulate(
     )
 
 
-def step_limit(x0: np.ndarray, h_max: float | None) -> float:
-    """Largest step: ``h_max``, or 10 ms capped so the body turns < 0.2 rad a step."""
-    if h_max is not None:
-        return float(h_max)
-    rate = float(np.linalg.norm(x0[4:7]))
-    return min(DEFAULT_H_MAX_S, MAX_ROTATION_PER_STEP_RAD / rate) if rate > 0 else DEFAULT_H_MAX_S
+def _sets(
+    setup: Setup,
+    variant: str,
+    z0: np.ndarray,
+    p: np.ndarray,
+    t_s: np.ndarray,
+    t0_s: float,
+    mode: str,
+    control: StepControl,
+    t_end_s: float | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Run several parameter sets from ``t0_s`` over the shared sample times ``t_s``.
+
+    ``z0`` (m, nz) and ``p`` (m, 4) hold each set's initial augmented state and
+    parameters. Samples at or before ``t0_s`` get the initial state. Returns the
+    driver's rows per set, (m, n, width), and each set's state at ``t_end_s``
+    (default: the last sample).
+    """
+    knots, coeffs = setup.segments()
+    t_end = float(t_s[-1]) if t_end_s is None else float(t_end_s)
+    unique, inverse = np.unique(p[:, 2], return_inverse=True)
+    located = []
+    for t_ign in unique:
+        panels = integrator.make_panels(t0_s, t_end, float(t_ign), knots, coeffs, control.h_max_s)
+        index, frac, dfrac = integrator.locate(panels, t_s, t0_s)
+        counts = np.bincount(index[index >= 0], minlength=len(panels.start_s))
+        located.append((panels, index >= 0, frac[index >= 0], dfrac[index >= 0], counts))
+    parts = [located[k] for k in inverse]
+    panel_offset = np.concatenate([[0], np.cumsum([len(q[0].start_s) for q in parts])])
+    sample_offset = np.concatenate([[0], np.cumsum(np.concatenate([q[4] for q in parts]))])
+    consts = np.tile(setup.constants(), (len(z0), 1))
+    out, z_end = integrator.execute(
+        variant,
+        z0,
+        p,
+        consts,
+        panel_offset,
+        np.concatenate([q[0].data for q in parts]),
+        sample_offset,
+        np.concatenate([q[2] for q in parts]),
+        np.concatenate([q[3] for q in parts]),
+        mode,
+        setup.missile.nozzle_z_m,
+        control,
+    )
+    n_dir = z0.shape[1] // model.N_STATE - 1
+    x0 = z0[:, : model.N_STATE]
+    s0 = z0[:, model.N_STATE :].reshape(len(z0), n_dir, model.N_STATE).transpose(0, 2, 1)
+    rest = integrator._sample_output(x0, s0 if n_dir else None, mode, setup.missile.nozzle_z_m)
+    rows = np.repeat(rest[:, None, :], len(t_s), axis=1)
+    done = 0
+    for i, part in enumerate(parts):
+        later = part[1]
+        k = int(later.sum())
+        rows[i, later] = out[done : done + k]
+        done += k
+    return rows, z_end
 
 
 def run(
@@ -394,39 +298,84 @@ def run(
     x0: np.ndarray,
     p: np.ndarray,
     t_s: np.ndarray,
-    h_max: float | None = None,
+    control: StepControl | None = None,
     sens0: np.ndarray | None = None,
     t0_s: float = 0.0,
-) -> np.ndarray:
-    """States (or augmented states with ``sens0``) at the sample times ``t_s``.
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """States at the sample times ``t_s`` and, with ``sens0``, their sensitivities.
 
-    Samples at or before ``t0_s`` get the initial state. Between steps the states
-    come from the 7th-order dense output; with ``sens0`` the sensitivities are the
-    exact derivatives of those interpolated states (including the motion of the
-    steps with the ignition time).
+    Parameters
+    ----------
+    setup, x0, p
+        The run, the state at ``t0_s`` (7,) and the step parameters (4,).
+    t_s
+        Sample times, s, increasing; those at or before ``t0_s`` get ``x0``.
+    sens0
+        (7, 5): d x0 / d(alpha, phase, spin, ignition_time, thrust_scale).
+
+    Returns
+    -------
+    states, sens
+        (n, 7), and (n, 7, 5) or None: the exact derivatives of the interpolated
+        discrete solution (including the motion of the panels with the ignition time).
     """
-    knots, coeffs = setup.segments()
-    grid = build_grid(t_s, p[2], knots, coeffs, step_limit(x0, h_max), t0_s)
+    control = control or DEFAULT_CONTROL
+    variant, directions = setup.variant(model.SENS_NAMES if sens0 is not None else ())
+    if sens0 is not None and len(directions) != model.N_SENS:
+        variant = "sens5" + ("_ideal" if setup.ideal else "")
     z0 = np.asarray(x0, float) if sens0 is None else np.concatenate([x0, sens0.ravel(order="F")])
-    out = np.tile(z0, (len(t_s), 1))
-    later = grid.step >= 0
-    if grid.data.shape[1] == 0 or not later.any():
-        return out
-    ends, dense = integrate(x0, p, setup.constants(), grid.data, sens0)
-    step = grid.step[later]
-    starts = np.vstack([z0, ends])[step]  # state at the start of each sample's step
-    n_x = model.N_STATE
-    f_x = dense[step, : n_x * n_x].reshape(-1, n_x, n_x)
-    dx, dx_ds = interpolate(f_x, grid.frac[later])
-    out[later, :n_x] = starts[:, :n_x] + dx
-    if sens0 is not None:
-        f_s = dense[step, n_x * n_x :].reshape(-1, model.N_SENS, n_x, n_x).transpose(0, 2, 1, 3)
-        d_sens, _ = interpolate(f_s, grid.frac[later])  # (n, 5, 7)
-        d_sens[:, model.SENS_NAMES.index("ignition_time")] += (
-            dx_ds * grid.dfrac_dign[later][:, None]
-        )
-        out[later, n_x:] = starts[:, n_x:] + d_sens.reshape(len(step), -1)
-    return out
+    rows, _ = _sets(
+        setup, variant, z0[None], np.asarray(p, float)[None], t_s, t0_s, "state", control
+    )
+    rows = rows[0]
+    if sens0 is None:
+        return rows, None
+    return rows[:, : model.N_STATE], rows[:, model.N_STATE :].reshape(len(t_s), model.N_STATE, -1)
+
+
+def advance(
+    setup: Setup,
+    z0: np.ndarray,
+    p: np.ndarray,
+    t0_s: float,
+    t1_s: float,
+    directions: tuple[str, ...] = (),
+    control: StepControl | None = None,
+) -> np.ndarray:
+    """Advance many states from ``t0_s`` to ``t1_s`` in one compiled call.
+
+    The stepping model: across any thrust or mass knots (each set at its own
+    ignition time), with no padding.
+
+    Parameters
+    ----------
+    setup
+        The run (missile, units, options).
+    z0
+        (m, 7) states, or (m, 7 (1 + k)) states with their sensitivity matrices
+        (column-major, along the k directions of :meth:`Setup.variant`).
+    p
+        (m, 4) step parameters: alpha (rad), phase (rad), ignition time (s),
+        thrust scale.
+    t0_s, t1_s
+        Start and end, s, on the track clock (``t1_s >= t0_s``).
+    directions
+        Sensitivity directions (empty: states only).
+
+    Returns
+    -------
+    numpy.ndarray
+        The states (and sensitivities) at ``t1_s``, shaped like ``z0``.
+    """
+    control = control or DEFAULT_CONTROL
+    variant, _ = setup.variant(directions)
+    z0 = np.atleast_2d(np.asarray(z0, float))
+    p = np.atleast_2d(np.asarray(p, float))
+    if t1_s <= t0_s:
+        return z0.copy()
+    empty = np.zeros(0)
+    _, z_end = _sets(setup, variant, z0, p, empty, t0_s, "state", control, t_end_s=t1_s)
+    return z_end
 
 
 def state_derivative(
@@ -438,7 +387,7 @@ def state_derivative(
     data = np.hstack([np.zeros((len(t_s), 4)), segment]).T
     c = setup.constants()
     name = "rhs_ideal" if model.is_ideal(c) else "rhs"
-    rhs = _compiled.functions()[name].map(len(t_s))
+    rhs = _compiled.load().functions[name].map(len(t_s))
     return rhs(states.T, t_s[None, :], p, c, data).full().T
 
 
@@ -488,8 +437,8 @@ def nozzle_track(
     t_s: np.ndarray,
     ignition_time: float = 0.0,
     thrust_scale: float = 1.0,
-    jacobian: bool = False,
-    h_max: float | None = None,
+    jacobian: bool | tuple[str, ...] = False,
+    control: StepControl | None = None,
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """Nozzle X, Y (m) at ``t_s`` and, optionally, their exact sensitivities.
 
@@ -502,32 +451,78 @@ def nozzle_track(
     spin
         Initial spin, rev/s.
     t_s
-        Sample times, s, strictly increasing.
+        Sample times, s, increasing.
     ignition_time
         s on the track clock.
     thrust_scale
         Factor on the thrust curve.
     jacobian
-        Also return d(X, Y)/d(alpha, phase, spin, ignition_time, thrust_scale),
-        propagated through the integrator as the derivative of the discrete solution.
+        Sensitivity directions, a tuple of names from ``alpha``, ``phase``, ``spin``,
+        ``ignition_time``, ``thrust_scale`` (``True``: all five), propagated through
+        the integrator as the derivative of the discrete solution. On an ideal stand
+        the phase column follows from symmetry: the phase turns the whole track
+        about the vertical, so d(X, Y)/d(phase) = (-Y, X).
+    control
+        Step control (default :data:`malinv.integrator.DEFAULT_CONTROL`).
 
     Returns
     -------
     xy
         (n, 2), m.
     jac
-        (n, 2, 5) in m per (rad, rad, rev/s, s, 1), or None.
+        (n, 2, k) in m per (rad, rad, rev/s, s, 1), columns in the order asked, or
+        None.
     """
+    control = control or DEFAULT_CONTROL
+    wanted = model.SENS_NAMES if jacobian is True else tuple(jacobian or ())
+    variant, directions = setup.variant(wanted)
     x0 = initial_state(spin)
+    z0 = x0
+    if directions:
+        sens0 = np.zeros((model.N_STATE, len(directions)))
+        sens0[6, directions.index("spin")] = TWO_PI
+        z0 = np.concatenate([x0, sens0.ravel(order="F")])
     p = step_params(alpha, phase, ignition_time, thrust_scale)
-    if not jacobian:
-        states = run(setup, x0, p, t_s, h_max)
-        return nozzle_xy(states[:, :4], setup.missile.nozzle_z_m), None
-    sens0 = np.zeros((model.N_STATE, model.N_SENS))
-    sens0[6, model.SENS_NAMES.index("spin")] = TWO_PI
-    z = run(setup, x0, p, t_s, h_max, sens0=sens0)
-    q = z[:, :4]
-    sens = z[:, model.N_STATE :].reshape(len(t_s), model.N_SENS, model.N_STATE)
-    dq = sens[:, :, :4].transpose(0, 2, 1)  # (n, 4, 5)
-    jac = np.einsum("nij,njk->nik", nozzle_xy_jacobian(q, setup.missile.nozzle_z_m), dq)
-    return nozzle_xy(q, setup.missile.nozzle_z_m), jac
+    rows, _ = _sets(setup, variant, z0[None], p[None], np.asarray(t_s, float), 0.0, "xy", control)
+    rows = rows[0]
+    xy = rows[:, :2]
+    if not wanted:
+        return xy, None
+    k = len(directions)
+    sens = np.stack([rows[:, 2 : 2 + k], rows[:, 2 + k :]], axis=1)  # (n, 2, k)
+    columns = []
+    for name in wanted:
+        if name in directions:
+            columns.append(sens[:, :, directions.index(name)])
+        else:  # phase on an ideal stand
+            columns.append(np.stack([-xy[:, 1], xy[:, 0]], axis=1))
+    return xy, np.stack(columns, axis=-1)
+
+
+def nozzle_tracks(
+    setup: Setup, params: np.ndarray, t_s: np.ndarray, control: StepControl | None = None
+) -> np.ndarray:
+    """Nozzle tracks for many parameter sets in one compiled call.
+
+    Parameters
+    ----------
+    params
+        (m, 5): alpha (rad), phase (rad), spin (rev/s), ignition time (s), thrust
+        scale per set.
+    t_s
+        Shared sample times, s.
+
+    Returns
+    -------
+    numpy.ndarray
+        (m, n, 2) nozzle X, Y, m.
+    """
+    control = control or DEFAULT_CONTROL
+    params = np.atleast_2d(np.asarray(params, float))
+    variant, _ = setup.variant()
+    z0 = np.zeros((len(params), model.N_STATE))
+    z0[:, 0] = 1.0
+    z0[:, 6] = TWO_PI * params[:, 2]
+    p = params[:, [0, 1, 3, 4]]
+    rows, _ = _sets(setup, variant, z0, p, np.asarray(t_s, float), 0.0, "xy", control)
+    return rows

@@ -31,6 +31,7 @@ from scipy.special import ellipk
 
 from . import units
 from .errors import ComputationError
+from .integrator import StepControl
 from .missile import Missile, Table
 from .simulate import Setup, nutation, run
 
@@ -275,15 +276,16 @@ class _Trajectory:
 
     def __init__(self, missile: Missile, x0: np.ndarray, t_s: np.ndarray, h_max_s: float):
         self.setup = Setup(missile)
-        self.h_max_s = h_max_s
+        self.control = StepControl(h_max_s=h_max_s)
         self.t_s = np.concatenate([[0.0], t_s])
-        self.states = np.vstack([x0, run(self.setup, x0, ZERO_THRUST, t_s, h_max_s)])
+        self.states = np.vstack([x0, run(self.setup, x0, ZERO_THRUST, t_s, self.control)[0]])
 
     def state(self, t_s: float) -> np.ndarray:
         """State at ``t_s`` (s), integrated from the nearest sample at or before it."""
         k = int(np.searchsorted(self.t_s, t_s, side="right")) - 1
         t = np.array([t_s])
-        return run(self.setup, self.states[k], ZERO_THRUST, t, self.h_max_s, t0_s=self.t_s[k])[0]
+        x = run(self.setup, self.states[k], ZERO_THRUST, t, self.control, t0_s=self.t_s[k])[0]
+        return x[0]
 
     def roots(self, fn: Callable[[np.ndarray], float], count: int) -> list[float]:
         """Times (s) of the first ``count`` sign changes of ``fn(state)``, to ~1e-14 s.
