@@ -27,3 +27,38 @@ def typical():
     from malinv import load_missile
 
     return load_missile("report-typical")
+
+
+def noisy_track(
+    alpha: float,
+    phase: float,
+    spin: float,
+    seed: int,
+    *,
+    t_end: float = 1.2,
+    rate: float = 1000.0,
+    noise: float = 0.02,
+    ignition_time: float = 0.0,
+    missile: str = "report-typical",
+    units: str = "consistent",
+):
+    """A simulated track with seeded white noise (in), through the public API."""
+    from malinv import simulate
+    from malinv.simulate import default_times
+
+    run = simulate(
+        missile, alpha, phase, spin, t=default_times(t_end, rate),
+        ignition_time=ignition_time, units=units,
+    )  # fmt: skip
+    return run.to_track(noise=noise, seed=seed)
+
+
+def assert_global(track, result, truth: dict, tolerance: float = 1e-6, **fit_args) -> None:
+    """No local fit started at the truth reaches a lower cost than ``result``."""
+    from malinv.fitting import local_fit
+
+    inch = 0.0254
+    residual = np.concatenate([result.x - result.x_fit, result.y - result.y_fit])
+    cost = 0.5 * float(residual @ residual) * inch**2
+    at_truth = local_fit(track, truth, **fit_args)
+    assert cost <= at_truth.cost * (1 + tolerance), (truth, result, cost, at_truth.cost)

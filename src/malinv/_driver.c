@@ -57,11 +57,12 @@ static void malinv_dense(const double *c, int stride, double s, double *value, d
 }
 
 /* The state (and sensitivities) at fraction s of the step that starts at z with
- * dense coefficients F; writes x (7) and S (7 x n_dir, direction fastest). */
-static void malinv_at(const double *z, const double *F, int n_dir, double s, double dfrac,
-                      int ign_col, double *x, double *S) {
+ * dense coefficients F; writes the first n_rows components of x (7) and of S
+ * (7 x n_dir, direction fastest): 4 (the quaternion) suffice for the nozzle. */
+static void malinv_at(const double *z, const double *F, int n_dir, int n_rows, double s,
+                      double dfrac, int ign_col, double *x, double *S) {
     double slope[MALINV_NX];
-    for (int i = 0; i < MALINV_NX; i++) {
+    for (int i = 0; i < n_rows; i++) {
         double v, d;
         malinv_dense(F + i, MALINV_NX, s, &v, &d);
         x[i] = z[i] + v;
@@ -69,7 +70,7 @@ static void malinv_at(const double *z, const double *F, int n_dir, double s, dou
     }
     for (int r = 0; r < n_dir; r++) {
         const double *dF = F + MALINV_NX * MALINV_NDENSE + r * MALINV_NX * MALINV_NDENSE;
-        for (int i = 0; i < MALINV_NX; i++) {
+        for (int i = 0; i < n_rows; i++) {
             double v, d;
             malinv_dense(dF + i, MALINV_NX, s, &v, &d);
             double extra = (r == ign_col) ? slope[i] * dfrac : 0.0;
@@ -178,7 +179,8 @@ int malinv_run(int fn, int n_sets, const double *z0, const double *p, const doub
                         if (js < 0) js = 0;
                         if (js != j) break;
                         double dfrac = sample_df[s_i] * (double)m;
-                        malinv_at(zc, F, n_dir, f - (double)js, dfrac, ign_col, x, S);
+                        malinv_at(zc, F, n_dir, mode == 0 ? 4 : MALINV_NX, f - (double)js,
+                                  dfrac, ign_col, x, S);
                         double *o = out + (long long)n_out * s_i;
                         if (mode == 0) {
                             malinv_xy(x, S, n_dir, nozzle_z, o);

@@ -56,6 +56,46 @@ def _seed(text: str) -> int:
     return value
 
 
+def parse_names(text: str, flag: str) -> list[str]:
+    """Parse ``NAME,...`` (``--free``); ``offset`` stands for both offsets."""
+    from .parameters import expand_names
+
+    return expand_names(text.split(","), "command line", flag)
+
+
+def parse_fix(text: str) -> dict[str, float]:
+    """Parse ``NAME=VALUE,...`` (``--fix``); ``offset=V`` fixes both offsets."""
+    from .parameters import check_value, expand_names
+
+    fixed: dict[str, float] = {}
+    for item in (part.strip() for part in text.split(",")):
+        name, sep, value = item.partition("=")
+        if not sep or not name.strip():
+            raise InputError("command line", "--fix", f"expected NAME=VALUE, got {item!r}")
+        try:
+            number = float(value)
+        except ValueError:
+            raise InputError(
+                "command line", "--fix", f"{name.strip()}: {value!r} is not a number"
+            ) from None
+        for key in expand_names([name], "command line", "--fix"):
+            if key in fixed:
+                raise InputError("command line", "--fix", f"{key} is fixed twice")
+            fixed[key] = check_value(key, number, "command line", "--fix")
+    return fixed
+
+
+def parse_range(text: str, flag: str) -> tuple[float, float]:
+    """Parse ``LO:HI`` (rev/s)."""
+    lo, sep, hi = text.partition(":")
+    try:
+        if not sep:
+            raise ValueError
+        return float(lo), float(hi)
+    except ValueError:
+        raise InputError("command line", flag, f"expected LO:HI, got {text!r}") from None
+
+
 def _units_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--units",
@@ -92,6 +132,15 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--free", default="", help="extra free parameters, comma-separated")
     f.add_argument("--fix", default="", help="NAME=VALUE,... fixed parameters")
     f.add_argument("--loss", choices=("linear", "soft_l1", "huber"), default="linear")
+    f.add_argument(
+        "--noise",
+        type=_positive,
+        help="the camera's noise sigma, track length unit (warns if the residuals are larger)",
+    )
+    f.add_argument(
+        "--spin-range",
+        help="LO:HI rev/s to search (default -50:50); the stand's set spin tightens detection",
+    )
     f.add_argument("--inertia-rates", action="store_true", help="include dI/dt terms (eqs. 14-16)")
     _units_arg(f)
     f.add_argument("--json", action="store_true", help="print the result as JSON")
@@ -183,11 +232,17 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 def _cmd_fit(args: argparse.Namespace) -> int:
     from .fileio import write_all
-    from .fitting import expand_names, fit, parse_fix
+    from .fitting import fit
     from .plots import fit_figure_writer
 
-    free = expand_names(args.free.split(","), "--free") if args.free else []
+    free = parse_names(args.free, "--free") if args.free else []
     fixed = parse_fix(args.fix) if args.fix else {}
+    both = [n for n in free if n in fixed]
+    if both:
+        raise InputError(
+            "command line", "--free/--fix", f"{', '.join(both)} is both free and fixed"
+        )
+    spin_range = parse_range(args.spin_range, "--spin-range") if args.spin_range else None
     result = fit(
         args.track,
         missile=args.missile,
@@ -196,6 +251,8 @@ def _cmd_fit(args: argparse.Namespace) -> int:
         loss=args.loss,
         units=args.units,
         inertia_rate_terms=args.inertia_rates,
+        noise=args.noise,
+        spin_range=spin_range,
     )
     text = json.dumps(result.to_dict(), indent=1)
     writers = {}

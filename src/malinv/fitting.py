@@ -1,109 +1,80 @@
 """Estimate the malalignment from a nozzle track: nonlinear least squares, no guess needed.
 
-The pipeline:
+The pipeline (``docs/fitting.md`` tells it with pictures):
 
-1. **Start from the data** (:func:`initial_guesses`). Two exact symmetries of the
-   axisymmetric, vertically hanging missile make a cheap global search possible:
-   the thrust phase only rotates the whole track about the vertical, and a later
-   ignition only delays it (the body has rolled ``2 pi spin t_ign`` by then). For a
-   trial spin one simulation gives, through a complex linear least-squares fit, the
-   best alpha, phase (and offset) at once, and interpolation gives every ignition
-   time. Trial spins come from the spectrum of the track's velocity and a window
-   around zero, or, if that explains the data poorly, from a scan over +-20 rev/s.
-2. **Multi-start** a Gauss-Newton / Levenberg-Marquardt fit (scipy ``least_squares``
-   with the exact CasADi Jacobian) from the best few trial spins on a decimated track,
-   then polish on the full track every fit within 10% of the best, and keep the best.
-3. **Uncertainty** (:mod:`malinv.uncertainty`): noise sigma from the residuals,
-   covariance from the Gauss-Newton information matrix, 95% intervals, correlations,
-   an interval corrected for correlated residuals (Newey-West), and identifiability.
+1. **Start from the data** (:mod:`malinv.search`). The fast path scans trial spins
+   around zero and around the lines of the track's spectrum, on the burn window.
+2. **Local fits**: Levenberg-Marquardt with the exact Jacobian (:mod:`malinv.lsq`)
+   on the full track from the best basins of that scan.
+3. **Trust, or search everywhere.** When the best fit does not describe the track
+   (:mod:`malinv.goodness`) or its signal is not strong enough to rule out a better
+   basin elsewhere (likelihood ratio below ``LR_TRUST``), the exhaustive path scans
+   the whole spin range on the full track, and its basins are fitted too.
+4. **Detection** (:mod:`malinv.detection`): the likelihood ratio against alpha = 0,
+   calibrated for the search's look-elsewhere effect; an upper limit when there is
+   no detection.
+5. **Uncertainty** (:mod:`malinv.uncertainty`) and the result
+   (:mod:`malinv.result`).
 """
 
 from __future__ import annotations
 
 import math
-import warnings
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from . import model
+from . import detection as det
+from . import goodness, lsq, model, search
 from .errors import ComputationError, InputError
-from .integrator import StepControl
+from .integrator import DEFAULT_CONTROL, StepControl
 from .missile import Missile, load_missile
-from .parameters import ALIASES, DEFAULT_FREE, DEFAULT_VALUES, PARAMETERS
-from .result import FitResult, build_result
-from .simulate import TWO_PI, Setup, nozzle_track
+from .parameters import (
+    DEFAULT_FREE,
+    DEFAULT_VALUES,
+    IGNITION_MARGIN_S,
+    MAX_ALPHA_RAD,
+    MAX_SPIN_REV_S,
+    THRUST_ONLY,
+    THRUST_SCALE_RANGE,
+    canonical,
+    check_value,
+    expand_names,
+)
+from .result import FitResult, Solve, build_result
+from .simulate import Setup, nozzle_track
 from .track import Track, read_track
+from .uncertainty import analyse, noise_from_differences
 
-LOSSES = ("linear", "soft_l1", "huber")
-SCAN_WINDOW_REV_S = 1.5
-SCAN_STEP_REV_S = 0.2
-FULL_SCAN_REV_S = 20.0
-MAX_SPIN_REV_S = 50.0
-POOR_FIT_CHI2 = 1.2
-POLISH_MARGIN = 0.1
-WEAK_SIGNAL_RATIO = 10.0
-N_STARTS = 3
-SCAN_SAMPLES = 300
+LOSSES = lsq.LOSSES
+LR_TRUST = 10000.0
+TRUST_LINE_P = 0.01
+N_LOCAL = 3
+COARSE_CONTROL = StepControl(h_max_s=0.02, max_turn_rad=0.6)  # about 1e-7 of the track
+COARSE_TOLERANCES = {"xtol": 1e-6, "ftol": 1e-7, "max_iterations": 40}
+LOCAL_COST_FACTOR = 2.0
 
 
-def expand_names(names: list[str] | tuple[str, ...], where: str) -> list[str]:
-    """Parameter names with ``offset`` expanded to ``offset_x``, ``offset_y``.
-
-    Raises
-    ------
-    InputError
-        For an unknown name (``where`` names the flag or argument).
-    """
-    out: list[str] = []
-    for name in names:
-        name = name.strip()
-        if not name:
-            continue
-        for item in ALIASES.get(name, (name,)):
-            if item not in PARAMETERS:
-                raise InputError(
-                    "command line" if where.startswith("--") else "fit",
-                    where,
-                    f"unknown parameter {name!r} (parameters: {', '.join(PARAMETERS)}, offset)",
-                )
-            if item not in out:
-                out.append(item)
-    return out
-
-
-def parse_fix(text: str) -> dict[str, float]:
-    """Parse ``NAME=VALUE,...`` (``--fix``); ``offset=V`` fixes both offsets."""
-    fixed: dict[str, float] = {}
-    for item in filter(None, (part.strip() for part in text.split(","))):
-        name, sep, value = item.partition("=")
-        if not sep:
-            raise InputError("command line", "--fix", f"expected NAME=VALUE, got {item!r}")
-        try:
-            number = float(value)
-        except ValueError:
-            raise InputError(
-                "command line", "--fix", f"{name.strip()}: {value!r} is not a number"
-            ) from None
-        if not math.isfinite(number):
-            raise InputError("command line", "--fix", f"{name.strip()}: {value!r} is not finite")
-        for key in expand_names([name], "--fix"):
-            fixed[key] = number
-    return fixed
-
-
-class _Problem:
+class TrackProblem:
     """Residuals and Jacobian of the track fit in the free parameters.
 
-    Lengths are in metres inside; the residual vector is ``[x_model - x; y_model - y]``.
-    Each evaluation computes residuals and the Jacobian together (one integration
-    with sensitivities) and caches them, since the solver asks for both at a point.
+    Lengths are in metres inside; the residual vector is ``[x_model - x; y_model - y]``
+    (offsets included).
 
-    ``engine`` is :func:`malinv.simulate.nozzle_track` or a stand-in with its
-    signature. With ``exact_jacobian=False`` (an engine without sensitivities, as the
-    benchmarks' baseline) only plain integrations are made and the solver
-    differentiates by finite differences.
+    Parameters
+    ----------
+    setup
+        The run.
+    t_s, x_m, y_m
+        Sample times (s) and the measured nozzle track (m).
+    free
+        Free parameter names, in solver order.
+    values
+        All parameter values (SI); the fixed ones are used as they are.
+    control
+        Step control of the integrator.
     """
 
     def __init__(
@@ -115,83 +86,63 @@ class _Problem:
         free: list[str],
         values: dict[str, float],
         control: StepControl | None = None,
-        engine=nozzle_track,
-        coarse: bool = False,
-        exact_jacobian: bool = True,
     ) -> None:
         self.setup = setup
-        self.engine = engine
-        self.coarse = coarse
-        self.exact_jacobian = exact_jacobian
         self.t = t_s
+        self.n = len(t_s)
         self.data = np.concatenate([x_m, y_m])
-        self.free = free
+        self.free = list(free)
         self.values = dict(values)
-        self.control = control
+        self.control = control or DEFAULT_CONTROL
         self.directions = tuple(n for n in free if n in model.SENS_NAMES)
-        self._key: bytes | None = None
-        self._cache: tuple[np.ndarray, np.ndarray] | None = None
-
-    def _run(
-        self, values: dict[str, float], t_s: np.ndarray, jacobian: bool
-    ) -> tuple[np.ndarray, np.ndarray | None]:
-        v = values
-        try:
-            return self._engine_call(v, t_s, jacobian)
-        except ComputationError as exc:
-            raise FloatingPointError(str(exc)) from None
-
-    def _engine_call(self, v, t_s, jacobian):
-        return self.engine(
-            self.setup,
-            v["alpha"],
-            v["phase"],
-            v["spin"],
-            t_s,
-            v["ignition_time"],
-            v["thrust_scale"],
-            jacobian=self.directions if jacobian else False,
-            control=self.control,
-        )
-
-    def track(self, values: dict[str, float], t_s: np.ndarray | None = None) -> np.ndarray:
-        """Model nozzle X, Y (m, without offsets) for parameter ``values``."""
-        return self._run(values, self.t if t_s is None else t_s, jacobian=False)[0]
-
-    def _residual(self, values: dict[str, float], xy: np.ndarray) -> np.ndarray:
-        """Model track plus offsets, minus the data."""
-        offset = (values["offset_x"], values["offset_y"])
-        return np.concatenate([xy[:, 0] + offset[0], xy[:, 1] + offset[1]]) - self.data
-
-    def subset(self, index: np.ndarray, coarse: bool = True) -> _Problem:
-        """The same problem on the samples ``index`` (solved to looser tolerances)."""
-        n = len(self.t)
-        return _Problem(
-            self.setup,
-            self.t[index],
-            self.data[:n][index],
-            self.data[n:][index],
-            self.free,
-            self.values,
-            self.control,
-            self.engine,
-            coarse,
-            self.exact_jacobian,
-        )
+        self.n_residual = 0
+        self.n_jacobian = 0
 
     def full(self, vector: np.ndarray) -> dict[str, float]:
+        """All parameter values with the free ones from ``vector``."""
         values = dict(self.values)
         values.update(zip(self.free, (float(v) for v in vector), strict=True))
         return values
 
-    def evaluate(self, vector: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        key = np.asarray(vector, float).tobytes()
-        if key == self._key and self._cache is not None:
-            return self._cache
+    def vector(self, values: dict[str, float]) -> np.ndarray:
+        """The free parameters of ``values``, in solver order."""
+        return np.array([values[name] for name in self.free], dtype=float)
+
+    def _track(self, v: dict[str, float], jacobian: bool):
+        try:
+            return nozzle_track(
+                self.setup,
+                v["alpha"],
+                v["phase"],
+                v["spin"],
+                self.t,
+                v["ignition_time"],
+                v["thrust_scale"],
+                jacobian=self.directions if jacobian else False,
+                control=self.control,
+            )
+        except ComputationError as exc:
+            raise FloatingPointError(str(exc)) from None
+
+    def _residual(self, v: dict[str, float], xy: np.ndarray) -> np.ndarray:
+        r = np.concatenate([xy[:, 0] + v["offset_x"], xy[:, 1] + v["offset_y"]]) - self.data
+        if not np.all(np.isfinite(r)):
+            raise FloatingPointError("model evaluation is not finite")
+        return r
+
+    def residual(self, vector: np.ndarray) -> np.ndarray:
+        """Residuals (m) from one plain integration."""
         v = self.full(vector)
-        xy, jac5 = self._run(v, self.t, jacobian=True)
-        n = len(self.t)
-        residual = self._residual(v, xy)
+        self.n_residual += 1
+        return self._residual(v, self._track(v, jacobian=False)[0])
+
+    def residual_and_jacobian(self, vector: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Residuals (m) and their Jacobian (m per parameter unit), one integration."""
+        v = self.full(vector)
+        self.n_jacobian += 1
+        xy, sens = self._track(v, jacobian=True)
+        r = self._residual(v, xy)
+        n = self.n
         jac = np.zeros((2 * n, len(self.free)))
         for k, name in enumerate(self.free):
             if name == "offset_x":
@@ -200,282 +151,46 @@ class _Problem:
                 jac[n:, k] = 1.0
             else:
                 column = self.directions.index(name)
-                jac[:n, k] = jac5[:, 0, column]
-                jac[n:, k] = jac5[:, 1, column]
-        if not np.all(np.isfinite(residual)) or not np.all(np.isfinite(jac)):
-            raise FloatingPointError("model evaluation is not finite")
-        self._key, self._cache = key, (residual, jac)
-        return residual, jac
+                jac[:n, k] = sens[:, 0, column]
+                jac[n:, k] = sens[:, 1, column]
+        if not np.all(np.isfinite(jac)):
+            raise FloatingPointError("model sensitivities are not finite")
+        return r, jac
 
-    def residual_only(self, vector: np.ndarray) -> np.ndarray:
-        """Residuals from one plain integration (no sensitivities)."""
-        v = self.full(vector)
-        return self._residual(v, self.track(v))
+    def model_xy(self, values: dict[str, float]) -> np.ndarray:
+        """Model nozzle X, Y (m) with the offsets of ``values``, (n, 2)."""
+        xy = self._track(values, jacobian=False)[0]
+        return xy + np.array([values["offset_x"], values["offset_y"]])
 
-    def residual(self, vector: np.ndarray) -> np.ndarray:
-        if not self.exact_jacobian:
-            return self.residual_only(vector)
-        return self.evaluate(vector)[0]
+    def bounds(self, spin_range: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds of the free parameters: |alpha| <= 0.2 rad, the spin range, the
+        thrust scale range, the ignition within a second before the track to its end;
+        phase and offsets are unbounded."""
+        limits = {
+            "alpha": (-MAX_ALPHA_RAD, MAX_ALPHA_RAD),
+            "spin": spin_range,
+            "thrust_scale": THRUST_SCALE_RANGE,
+            "ignition_time": (float(self.t[0]) - IGNITION_MARGIN_S, float(self.t[-1])),
+        }
+        lo = np.array([limits.get(n, (-np.inf, np.inf))[0] for n in self.free])
+        hi = np.array([limits.get(n, (-np.inf, np.inf))[1] for n in self.free])
+        return lo, hi
 
-    def jacobian(self, vector: np.ndarray) -> np.ndarray:
-        return self.evaluate(vector)[1]
-
-
-def canonical(values: dict[str, float], phase_free: bool = True) -> dict[str, float]:
-    """alpha >= 0 and phase in (-pi, pi]: (alpha, phase) ~ (-alpha, phase + pi).
-
-    With the phase fixed, a negative alpha is kept (the fixed phase is not moved).
-    """
-    out = dict(values)
-    if out["alpha"] < 0 and phase_free:
-        out["alpha"] = -out["alpha"]
-        out["phase"] += math.pi
-    phase = math.remainder(out["phase"], TWO_PI)
-    out["phase"] = math.pi if phase == -math.pi else phase
-    return out
-
-
-def noise_from_differences(track_xy: np.ndarray) -> float:
-    """Noise sigma (m) from second differences, robustly (median absolute deviation).
-
-    For white noise of sigma s, the second difference has sigma s sqrt(6); a smooth
-    track sampled fast contributes little. Used for starting values and the robust
-    loss scale, not for the reported uncertainty.
-    """
-    d2 = np.diff(track_xy, n=2, axis=0).ravel()
-    mad = np.median(np.abs(d2 - np.median(d2)))
-    return float(1.4826 * mad / math.sqrt(6.0))
-
-
-def _spectral_spins(t: np.ndarray, z: np.ndarray, count: int = 2) -> list[float]:
-    """Signed frequencies (rev/s) of the strongest lines of the track's spiral.
-
-    The track z = x + i y is resampled uniformly, its drift (a degree-5 polynomial)
-    removed, and the strongest lines between 0.5 and ``MAX_SPIN_REV_S`` found in its
-    (zero-padded, Hann-windowed) spectrum. The sign tells the sense of rotation.
-    """
-    grid = np.linspace(t[0], t[-1], len(t))
-    zi = np.interp(grid, t, z.real) + 1j * np.interp(grid, t, z.imag)
-    dt = grid[1] - grid[0]
-    basis = np.vander(grid - grid.mean(), 6)
-    coef, *_ = np.linalg.lstsq(basis, zi, rcond=None)
-    wobble = zi - basis @ coef
-    n_fft = 16 * len(wobble)
-    spectrum = np.abs(np.fft.fft(wobble * np.hanning(len(wobble)), n_fft))
-    freq = np.fft.fftfreq(n_fft, dt)
-    spectrum[(np.abs(freq) < 0.5) | (np.abs(freq) > MAX_SPIN_REV_S)] = 0.0
-    peaks: list[float] = []
-    for _ in range(count):
-        k = int(np.argmax(spectrum))
-        if spectrum[k] <= 0:
-            break
-        peaks.append(float(freq[k]))
-        spectrum[np.abs(freq - freq[k]) < 1.0] = 0.0
-    return peaks
-
-
-@dataclass
-class _Candidate:
-    cost: float
-    values: dict[str, float]
-
-
-def _linear_fit(
-    zm: np.ndarray, target: np.ndarray, free_offset: bool, phase: float | None
-) -> tuple[complex, complex, float]:
-    """Least squares of ``target ~ gain * zm + offset`` in complex numbers.
-
-    ``gain`` is free in the complex plane, or real times ``exp(i phase)`` when the
-    phase is fixed; ``offset`` is fitted when ``free_offset``. Returns gain, offset
-    and the residual sum of squares.
-    """
-    base = [zm] if phase is None else [zm * np.exp(1j * phase)]
-    columns = [base[0], 1j * base[0]] if phase is None else base
-    if free_offset:
-        columns += [np.ones_like(zm), 1j * np.ones_like(zm)]
-    design = np.concatenate(
-        [np.stack([c.real for c in columns], 1), np.stack([c.imag for c in columns], 1)]
-    )
-    rhs = np.concatenate([target.real, target.imag])
-    coef, *_ = np.linalg.lstsq(design, rhs, rcond=None)
-    residual = rhs - design @ coef
-    if phase is None:
-        gain, rest = complex(coef[0], coef[1]), coef[2:]
-    else:
-        gain, rest = complex(coef[0]) * np.exp(1j * phase), coef[1:]
-    offset = complex(rest[0], rest[1]) if free_offset else 0j
-    return gain, offset, float(residual @ residual)
-
-
-def _profile_scan(
-    problem: _Problem,
-    spins: np.ndarray,
-    ignition_grid: np.ndarray,
-    base_alpha: float = 1e-3,
-) -> list[_Candidate]:
-    """Best alpha, phase (and offset) for each trial spin and ignition time.
-
-    Uses the two symmetries described in the module docstring (ignition times
-    >= 0); returns one candidate per trial spin, with its best ignition time.
-    """
-    v0 = problem.values
-    t = problem.t
-    n = len(t)
-    free_offset = "offset_x" in problem.free or "offset_y" in problem.free
-    target = problem.data[:n] + 1j * problem.data[n:]
-    if not free_offset:
-        target = target - (v0["offset_x"] + 1j * v0["offset_y"])
-    phase = None if "phase" in problem.free else v0["phase"]
-    one_ignition = len(ignition_grid) == 1
-    if one_ignition:
-        grid = t
-    else:
-        dtau = 0.002
-        grid = np.arange(0, int((t[-1] - ignition_grid.min()) / dtau) + 3) * dtau
-    out: list[_Candidate] = []
-    for spin in spins:
-        trial = dict(v0, alpha=base_alpha, phase=0.0, spin=float(spin))
-        trial["ignition_time"] = float(ignition_grid[0]) if one_ignition else 0.0
-        xy = problem.track(trial, grid)
-        z_base = xy[:, 0] + 1j * xy[:, 1]
-        best: _Candidate | None = None
-        for t_ign in ignition_grid:
-            if one_ignition:
-                zm = z_base
-            else:
-                shifted = t - t_ign
-                zm = np.interp(shifted, grid, z_base.real, left=0.0) + 1j * np.interp(
-                    shifted, grid, z_base.imag, left=0.0
-                )
-                zm = zm * np.exp(1j * TWO_PI * spin * t_ign)
-            gain, offset, cost = _linear_fit(zm, target, free_offset, phase)
-            if best is None or cost < best.cost:
-                values = dict(v0, spin=float(spin), ignition_time=float(t_ign))
-                if phase is None:
-                    values.update(alpha=abs(gain) * base_alpha, phase=float(np.angle(gain)))
-                else:
-                    values.update(alpha=(gain * np.exp(-1j * phase)).real * base_alpha)
-                if free_offset:
-                    values.update(offset_x=offset.real, offset_y=offset.imag)
-                if "alpha" not in problem.free:
-                    values["alpha"] = v0["alpha"]
-                best = _Candidate(cost, values)
-        assert best is not None
-        out.append(best)
-    return out
-
-
-def _ignition_grid(problem: _Problem, sigma: float) -> np.ndarray:
-    """Trial ignition times: a window before the first clear motion of the nozzle."""
-    if "ignition_time" not in problem.free:
-        return np.array([problem.values["ignition_time"]])
-    t = problem.t
-    n = len(t)
-    z = problem.data[:n] + 1j * problem.data[n:]
-    start = z[: max(3, n // 50)].mean()
-    moved = np.flatnonzero(np.abs(z - start) > 8.0 * max(sigma, 1e-12))
-    onset = float(t[moved[0]]) if moved.size else float(t[-1])
-    lo = max(0.0, onset - 0.3)
-    return np.arange(lo, max(lo, onset) + 1e-9, 0.005)
-
-
-def _local_minima(cands: list[_Candidate], k: int) -> list[_Candidate]:
-    costs = np.array([c.cost for c in cands])
-    idx = [
-        i
-        for i in range(len(costs))
-        if (i == 0 or costs[i] <= costs[i - 1])
-        and (i == len(costs) - 1 or costs[i] <= costs[i + 1])
-    ]
-    idx.sort(key=lambda i: costs[i])
-    return [cands[i] for i in idx[:k]]
-
-
-def trial_spins(problem: _Problem, wide: bool = False) -> np.ndarray:
-    """Trial spins (rev/s): windows around 0 and the spectral lines, or +-20 rev/s."""
-    if "spin" not in problem.free:
-        return np.array([problem.values["spin"]])
-    if wide:
-        return np.arange(-FULL_SCAN_REV_S, FULL_SCAN_REV_S + 1e-9, SCAN_STEP_REV_S)
-    n = len(problem.t)
-    peaks = _spectral_spins(problem.t, problem.data[:n] + 1j * problem.data[n:])
-    windows = [
-        np.arange(c - SCAN_WINDOW_REV_S, c + SCAN_WINDOW_REV_S + 1e-9, SCAN_STEP_REV_S)
-        for c in (0.0, *peaks)
-    ]
-    return np.unique(np.round(np.concatenate(windows) / SCAN_STEP_REV_S) * SCAN_STEP_REV_S)
-
-
-def initial_guesses(
-    problem: _Problem, spins: np.ndarray, sigma: float, n_starts: int = N_STARTS
-) -> list[dict[str, float]]:
-    """Starting points from the data alone (see the module docstring).
-
-    Parameters
-    ----------
-    problem
-        The fit problem (a decimated track is enough for the scan).
-    spins
-        Trial spins, rev/s (:func:`trial_spins` of the full track).
-    sigma
-        Noise level of the track, m (for the onset of motion).
-    n_starts
-        How many of the best local minima of the spin profile to return.
-    """
-    cands = _profile_scan(problem, spins, _ignition_grid(problem, sigma))
-    return [c.values for c in _local_minima(cands, n_starts)]
-
-
-def _bounds(problem: _Problem) -> tuple[np.ndarray, np.ndarray]:
-    """Physical bounds that keep the solver out of nonsense along flat directions.
-
-    |alpha| <= 0.2 rad, |spin| <= MAX_SPIN_REV_S, thrust_scale in [0.05, 20], the
-    ignition within a second of the track; phase and offsets are unbounded.
-    """
-    t = problem.t
-    limits = {
-        "alpha": (-0.2, 0.2),
-        "spin": (-MAX_SPIN_REV_S, MAX_SPIN_REV_S),
-        "thrust_scale": (0.05, 20.0),
-        "ignition_time": (float(t[0]) - 1.0, float(t[-1])),
-    }
-    lo = np.array([limits.get(n, (-np.inf, np.inf))[0] for n in problem.free])
-    hi = np.array([limits.get(n, (-np.inf, np.inf))[1] for n in problem.free])
-    return lo, hi
-
-
-def _solve(problem: _Problem, start: dict[str, float], loss: str, f_scale: float):
-    """Least squares from ``start``.
-
-    Levenberg-Marquardt (MINPACK) for the plain loss; if it leaves the physical
-    bounds (see :func:`_bounds`) or the model, or for a robust loss, the bounded
-    trust-region reflective method.
-    """
-    from scipy.optimize import least_squares
-
-    lo, hi = _bounds(problem)
-    x0 = np.clip(np.array([start[name] for name in problem.free]), lo, hi)
-    tol = 1e-8 if problem.coarse else 1e-12
-    jac = problem.jacobian if problem.exact_jacobian else "2-point"
-    common = {"jac": jac, "x_scale": "jac", "xtol": tol, "ftol": tol, "gtol": tol, "max_nfev": 100}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        if loss == "linear":
-            try:
-                sol = least_squares(problem.residual, x0, method="lm", **common)
-                if np.all(sol.x >= lo) and np.all(sol.x <= hi):
-                    return sol
-            except FloatingPointError:
-                pass
-        kwargs = {} if loss == "linear" else {"loss": loss, "f_scale": f_scale}
-        return least_squares(
-            problem.residual,
-            x0,
-            bounds=(lo, hi),
-            method="trf",
-            **common,
-            **kwargs,
-        )
+    def null_rss(self) -> tuple[float, int]:
+        """RSS (m^2) with no malalignment (free offsets at the data's mean), and the
+        number of parameters that fit has."""
+        n = self.n
+        x, y = self.data[:n], self.data[n:]
+        if "offset_x" in self.free:
+            x = x - x.mean()
+        else:
+            x = x - self.values["offset_x"]
+        if "offset_y" in self.free:
+            y = y - y.mean()
+        else:
+            y = y - self.values["offset_y"]
+        p0 = int("offset_x" in self.free) + int("offset_y" in self.free)
+        return float(x @ x + y @ y), p0
 
 
 @dataclass
@@ -484,100 +199,251 @@ class FitOptions:
 
     Attributes
     ----------
-    n_starts
-        Local fits started from the best trial spins.
     hac
         Also compute intervals corrected for correlated residuals (Newey-West).
     control
         Step control of the integrator (default: the model's choice).
+    exhaustive
+        Always scan the whole spin range (the search does when it must).
     """
 
-    n_starts: int = N_STARTS
     hac: bool = True
     control: StepControl | None = None
+    exhaustive: bool = False
 
 
-def _decimated(problem: _Problem, target: int) -> _Problem:
-    step = max(1, len(problem.t) // target)
-    return problem.subset(np.arange(0, len(problem.t), step))
+def _resolve(
+    track: Track, free: tuple[str, ...] | list[str], fixed: dict[str, float] | None
+) -> tuple[list[str], dict[str, float]]:
+    fixed_si: dict[str, float] = {}
+    for key, value in (fixed or {}).items():
+        for name in expand_names([key], "fit", "fixed"):
+            number = check_value(name, value, "fit", f"fixed {name}")
+            fixed_si[name] = number * (track.length_factor if name.startswith("offset") else 1.0)
+    extra = expand_names(list(free), "fit", "free")
+    both = [n for n in extra if n in fixed_si]
+    if both:
+        raise InputError("fit", "free", f"{', '.join(both)} cannot be both free and fixed")
+    names = [
+        n for n in expand_names(list(DEFAULT_FREE) + extra, "fit", "free") if n not in fixed_si
+    ]
+    if not names:
+        raise InputError("fit", "fixed", "every parameter is fixed: nothing to estimate")
+    values = dict(DEFAULT_VALUES)
+    values.update(fixed_si)
+    return names, values
 
 
-def _local_fits(coarse: _Problem, starts: list[dict[str, float]], loss: str, f_scale: float):
-    """Local fits from each start that stays finite, best first."""
-    out = []
-    for start in starts:
-        try:
-            out.append(_solve(coarse, start, loss, f_scale))
-        except FloatingPointError:
-            continue
-    return sorted(out, key=lambda sol: sol.cost)
+def _check_range(spin_range: tuple[float, float] | None) -> tuple[float, float]:
+    if spin_range is None:
+        return (-MAX_SPIN_REV_S, MAX_SPIN_REV_S)
+    lo, hi = (float(v) for v in spin_range)
+    if not (math.isfinite(lo) and math.isfinite(hi)) or lo >= hi:
+        raise InputError("fit", "spin_range", f"expected LO < HI, got {lo:g}, {hi:g}")
+    if max(abs(lo), abs(hi)) > MAX_SPIN_REV_S:
+        raise InputError("fit", "spin_range", f"must lie within +-{MAX_SPIN_REV_S:g} rev/s")
+    return (lo, hi)
 
 
-def _signal_energy(problem: _Problem) -> float:
-    """Sum of squares of the track about the rest position (the offsets), m^2."""
-    n = len(problem.t)
-    x, y = problem.data[:n], problem.data[n:]
-    if "offset_x" in problem.free or "offset_y" in problem.free:
-        x, y = x - x.mean(), y - y.mean()
-    else:
-        x, y = x - problem.values["offset_x"], y - problem.values["offset_y"]
-    return float(x @ x + y @ y)
+class _Search:
+    """The fit's search state: the problem, its scans, the local fits so far."""
 
-
-def search(problem: _Problem, loss: str, f_scale: float, n_starts: int, sigma_d: float):
-    """Global search: profile scan, then local fits on a decimated track.
-
-    If the best local fit leaves residuals well above the noise (mean square
-    residual over ``POOR_FIT_CHI2`` times the difference-based noise variance), or the
-    track barely rises above the noise (its energy about the rest position less than
-    ``WEAK_SIGNAL_RATIO`` times the residual sum of squares: noise lines then compete
-    with the spiral's in the spectrum), the scan is widened to +-20 rev/s.
-
-    Returns the local fits (best first), the decimated problem they were solved on,
-    and the number of starts tried.
-    """
-    coarse = _decimated(problem, SCAN_SAMPLES)
-    # The spectrum of the full track: decimation would fold noise onto the spiral.
-    starts = initial_guesses(coarse, trial_spins(problem), sigma_d, n_starts)
-    fits = _local_fits(coarse, starts, loss, f_scale)
-    n_tried = len(starts)
-    if not fits:
-        poor = weak = True
-    else:
-        rss = 2 * fits[0].cost
-        poor = rss / len(coarse.data) > POOR_FIT_CHI2 * max(sigma_d, 1e-12) ** 2
-        weak = _signal_energy(coarse) < WEAK_SIGNAL_RATIO * rss
-    if (poor or weak) and "spin" in problem.free:
-        # A weak spiral needs the whole track to stand out of the noise in the scan.
-        scan = problem if weak else coarse
-        wide = initial_guesses(
-            scan, trial_spins(problem, wide=True), sigma_d, 2 * n_starts if weak else n_starts
+    def __init__(
+        self,
+        problem: TrackProblem,
+        missile: Missile,
+        sigma_d: float,
+        loss: str,
+        f_scale: float,
+        spin_range: tuple[float, float],
+    ) -> None:
+        self.problem = problem
+        self.loss = loss
+        self.f_scale = f_scale
+        self.spin_range = spin_range
+        self.lower, self.upper = problem.bounds(spin_range)
+        t, n = problem.t, problem.n
+        self.z = problem.data[:n] + 1j * problem.data[n:]
+        v = problem.values
+        self.ignition_free = "ignition_time" in problem.free
+        self.ignitions = search.ignition_grid(
+            t, self.z, sigma_d, v["ignition_time"], self.ignition_free
         )
-        fits = sorted(fits + _local_fits(coarse, wide, loss, f_scale), key=lambda f: f.cost)
-        n_tried += len(wide)
-    if not fits:
-        raise ComputationError("no starting point gave a finite model track")
-    return fits, coarse, n_tried
+        self.delay = self.ignition_free and problem.setup.ideal
+        self.burn = missile.burn_s[1] - missile.burn_s[0]
+        if self.delay:  # the ignition may be anywhere: the whole track
+            window = np.arange(n)
+        else:
+            end = min(float(t[-1]), float(self.ignitions.max()) + self.burn + 0.25)
+            window = np.flatnonzero(t <= end)
+        self.fast_index = window[search.subsample(len(window), search.SCAN_SAMPLES)]
+        self.solutions: list[lsq.Solution] = []
+        self.n_starts = 0
+        self.coarse = TrackProblem(
+            problem.setup, t, problem.data[:n], problem.data[n:], problem.free, v, COARSE_CONTROL
+        )
+        self.field: search.Field | None = None
+        self.field_spins: np.ndarray | None = None
 
+    def scanner(self, index: np.ndarray, grid_cap: int) -> search.Scanner:
+        p = self.problem
+        return search.Scanner(
+            p.setup, p.t[index], self.z[index], p.free, p.values, self.ignitions, self.burn,
+            self.ignition_free, grid_cap,
+        )  # fmt: skip
 
-def polish(problem: _Problem, coarse: _Problem, fits: list, loss: str, f_scale: float):
-    """Refit on the full track every decimated fit within ``POLISH_MARGIN`` of the best.
-
-    On a short, noisy track two spiral phasings can be nearly as good; the full
-    track decides between them. Returns the best full-track solver result.
-    """
-    close = [f for f in fits if f.cost <= fits[0].cost * (1 + POLISH_MARGIN)]
-    best = None
-    for candidate in close:
+    def _solve(self, problem: TrackProblem, x0: np.ndarray, **tolerances) -> lsq.Solution | None:
         try:
-            sol = _solve(problem, coarse.full(candidate.x), loss, f_scale)
+            return lsq.solve(
+                problem.residual,
+                problem.residual_and_jacobian,
+                x0,
+                self.lower,
+                self.upper,
+                self.loss,
+                self.f_scale,
+                **tolerances,
+            )
         except FloatingPointError:
-            continue
-        if best is None or sol.cost < best.cost:
-            best = sol
-    if best is None:
-        raise ComputationError("the fit diverged on the full track")
-    return best
+            return None
+
+    def local_fits(self, candidates: list[search.Candidate]) -> None:
+        """Levenberg-Marquardt on the full track from the best candidates: each at the
+        scan's accuracy, then the best of them polished at the full accuracy."""
+        if not candidates:
+            return
+        best = candidates[0].cost
+        chosen = [c for c in candidates if c.cost <= LOCAL_COST_FACTOR * best + 1e-300]
+        rough = []
+        for cand in chosen[:N_LOCAL]:
+            self.n_starts += 1
+            sol = self._solve(self.coarse, self.problem.vector(cand.values), **COARSE_TOLERANCES)
+            if sol is not None:
+                rough.append(sol)
+        if not rough:
+            return
+        start = min(rough, key=lambda sol: sol.cost)
+        sol = self._solve(self.problem, start.x)
+        if sol is not None:
+            self.solutions.append(sol)
+
+    def fast(self) -> None:
+        scanner = self.scanner(self.fast_index, search.FAST_GRID)
+        if "spin" in self.problem.free:
+            start = float(self.ignitions.min())
+            window = (start, start + self.burn + 0.25 + float(np.ptp(self.ignitions)))
+            spins = scanner.fast_spins(self.spin_range, MAX_SPIN_REV_S, window)
+            self.local_fits(scanner.basins(scanner.profile(spins)))
+        else:
+            self.exhaustive()
+
+    def exhaustive(self) -> None:
+        """Scan the whole spin range on the full track; keep the null field."""
+        index = search.subsample(self.problem.n, search.EXHAUSTIVE_SAMPLES)
+        scanner = self.scanner(index, search.EXHAUSTIVE_GRID)
+        if "spin" in self.problem.free:
+            spins = scanner.spin_grid(*self.spin_range)
+        else:
+            spins = np.array([self.problem.values["spin"]])
+        scan = scanner.profile(spins, field=True)
+        self.field, self.field_spins = scan.field, scan.spins
+        self.field_scanner = scanner
+        if "spin" in self.problem.free:
+            self.local_fits(scanner.basins(scan))
+        else:
+            order = np.argsort(scan.cost)
+            self.local_fits([scan.candidates[i] for i in order[:1]])
+
+    def best(self) -> lsq.Solution:
+        if not self.solutions:
+            raise ComputationError("no starting point gave a finite model track")
+        return min(self.solutions, key=lambda s: s.cost)
+
+
+def _likelihood_ratio(problem: TrackProblem, residual: np.ndarray) -> float:
+    """The deviance ``N ln(RSS_0 / RSS_1)`` against no malalignment (chi-square
+    distributed at a known spin under the null; ``(RSS_0 - RSS_1) / sigma^2`` for a
+    weak signal)."""
+    rss0, _ = problem.null_rss()
+    rss1 = max(float(residual @ residual), 1e-300)
+    return max(2 * problem.n * math.log(max(rss0, 1e-300) / rss1), 0.0)
+
+
+def _on_bound(problem: TrackProblem, sol: lsq.Solution, lower, upper) -> tuple[str, ...]:
+    out = []
+    for name, x, lo, hi in zip(problem.free, sol.x, lower, upper, strict=True):
+        tol = 1e-9 * max(
+            1.0, abs(lo) if math.isfinite(lo) else 1.0, abs(hi) if math.isfinite(hi) else 1.0
+        )
+        if (math.isfinite(lo) and x <= lo + tol) or (math.isfinite(hi) and x >= hi - tol):
+            if name == "alpha" or name not in ("phase", "offset_x", "offset_y"):
+                out.append(name)
+    return tuple(out)
+
+
+def _detection(
+    s: _Search, sol: lsq.Solution, statistic: float, no_alpha_info: bool, sigma0: float
+) -> det.Detection | None:
+    problem = s.problem
+    if "alpha" not in problem.free:
+        return None
+    if no_alpha_info:
+        return det.no_information("the track holds no information on alpha (no thrust moment "
+                                  "acts during it)")  # fmt: skip
+    k = 2 if "phase" in problem.free else 1
+    ranges = []
+    if "spin" in problem.free:
+        ranges.append(f"spin {s.spin_range[0]:g} to {s.spin_range[1]:g} rev/s")
+    if s.ignition_free:
+        times = s.field_scanner.ignition_times if s.field is not None else s.ignitions
+        ranges.append(f"ignition {times[0]:.4g} to {times[-1]:.4g} s")
+    where = ", ".join(ranges) if ranges else "known spin and ignition"
+    if s.field is None:
+        # Strong signal: bound the search's metric by 2 pi (track duration) per rev/s.
+        span = s.spin_range[1] - s.spin_range[0] if "spin" in problem.free else 0.0
+        length = span * 2.0 * math.pi * float(np.ptp(problem.t))
+        method = f"likelihood ratio, chi-square({k}) field over {where} (metric bounded)"
+        return det.detect(statistic, k, length, 0.0, None, method)
+    f = s.field
+    length, area = det.metric_extent(f.overlap_spin, f.overlap_ignition, f.overlap_diagonal)
+    method = f"likelihood ratio, chi-square({k}) field over {where} (Euler characteristic)"
+    found = det.detect(statistic, k, length, area, None, method)
+    if found.detected:
+        return found
+    q = f.projection / max(sigma0, 1e-300)
+    scale = sigma0 * s.field_scanner.base_alpha
+    upper = det.alpha_upper_limit(q.real if k == 1 else np.abs(q), f.norm, scale, k)
+    return det.detect(statistic, k, length, area, min(upper, MAX_ALPHA_RAD), method)
+
+
+def local_fit(
+    track: Track,
+    start: dict[str, float],
+    missile: Missile | str = "report-typical",
+    free: tuple[str, ...] | list[str] = (),
+    fixed: dict[str, float] | None = None,
+    loss: str = "linear",
+    units: str = "consistent",
+    inertia_rate_terms: bool = False,
+    control: StepControl | None = None,
+) -> lsq.Solution:
+    """A local least-squares fit from ``start`` (no search): what a fit started at a
+    given point reaches. Arguments as for :func:`fit`; ``start`` gives values (SI,
+    spin in rev/s) for the free parameters it names, the rest start at defaults.
+
+    Returns the solver's :class:`~malinv.lsq.Solution` (its ``cost`` is half the sum
+    of squared residuals in m^2).
+    """
+    free_names, values = _resolve(track, free, fixed)
+    values.update({k: float(v) for k, v in start.items() if k in free_names})
+    setup = Setup(load_missile(missile), units, inertia_rate_terms)
+    problem = TrackProblem(setup, track.t, track.x, track.y, free_names, values, control)
+    sigma = noise_from_differences(np.stack([track.x, track.y], axis=1))
+    lower, upper = problem.bounds((-MAX_SPIN_REV_S, MAX_SPIN_REV_S))
+    return lsq.solve(
+        problem.residual, problem.residual_and_jacobian, problem.vector(values), lower, upper,
+        loss, 2.0 * max(sigma, 1e-12),
+    )  # fmt: skip
 
 
 def fit(
@@ -588,6 +454,8 @@ def fit(
     loss: str = "linear",
     units: str = "consistent",
     inertia_rate_terms: bool = False,
+    noise: float | None = None,
+    spin_range: tuple[float, float] | None = None,
     options: FitOptions | None = None,
 ) -> FitResult:
     """Fit the forward model to a nozzle track.
@@ -613,6 +481,12 @@ def fit(
         ``"consistent"`` or ``"report"`` model arithmetic.
     inertia_rate_terms
         Include the report's dI/dt terms.
+    noise
+        The camera's noise sigma, in the track's length unit, if known: the fit then
+        warns when the residuals are much larger.
+    spin_range
+        (low, high) rev/s to search; default +-50 rev/s. A narrower range (the
+        stand's set spin) makes detection more sensitive and the upper limit tighter.
     options
         :class:`FitOptions`.
 
@@ -624,42 +498,88 @@ def fit(
     Raises
     ------
     InputError
-        Unknown parameter names, a bad loss, or a bad track.
+        Unknown parameter names, a bad loss or value, or a bad track.
     ComputationError
         If no start gives a finite fit.
     """
+    started = time.perf_counter()
     opts = options or FitOptions()
     tr = track if isinstance(track, Track) else read_track(track)
     m = load_missile(missile)
     if loss not in LOSSES:
         raise InputError("fit", "loss", f"expected one of {', '.join(LOSSES)}, got {loss!r}")
-    fixed_si = {}
-    for key, value in (fixed or {}).items():
-        for name in expand_names([key], "fixed"):
-            fixed_si[name] = value * (tr.length_factor if name.startswith("offset") else 1.0)
-    free_names = [
-        n for n in expand_names(list(DEFAULT_FREE) + list(free), "free") if n not in fixed_si
-    ]
-    values = dict(DEFAULT_VALUES)
-    values.update(fixed_si)
+    free_names, values = _resolve(tr, free, fixed)
+    if noise is not None and not (math.isfinite(float(noise)) and float(noise) > 0):
+        raise InputError("fit", "noise", f"must be a positive number, got {noise!r}")
+    stated_noise = None if noise is None else float(noise) * tr.length_factor
+    spins = _check_range(spin_range)
+    if "spin" not in free_names and not spins[0] <= values["spin"] <= spins[1]:
+        spins = (min(spins[0], values["spin"]), max(spins[1], values["spin"]))
     setup = Setup(m, units, inertia_rate_terms)
-    problem = _Problem(setup, tr.t, tr.x, tr.y, free_names, values, opts.control)
-    if not free_names:
-        raise InputError("fit", "--fix", "every parameter is fixed: nothing to estimate")
+    problem = TrackProblem(setup, tr.t, tr.x, tr.y, free_names, values, opts.control)
 
     sigma_d = noise_from_differences(np.stack([tr.x, tr.y], axis=1))
     f_scale = 2.0 * max(sigma_d, 1e-12)
-    fits, coarse, n_tried = search(problem, loss, f_scale, opts.n_starts, sigma_d)
-    final = polish(problem, coarse, fits, loss, f_scale)
-    values_hat = canonical(problem.full(final.x), "phase" in free_names)
-    return build_result(
-        problem=problem,
-        solution=final,
+    s = _Search(problem, m, sigma_d, loss, f_scale, spins)
+    if opts.exhaustive:
+        s.exhaustive()
+    else:
+        s.fast()
+    sol = s.best()
+    statistic = _likelihood_ratio(problem, sol.residual)
+
+    def check(solution: lsq.Solution) -> goodness.Goodness:
+        dof = max(2 * problem.n - len(problem.free), 1)
+        sigma = math.sqrt(float(solution.residual @ solution.residual) / dof)
+        return goodness.assess(
+            problem.t, solution.residual, problem.n, dof, sigma, stated_noise,
+            _on_bound(problem, solution, s.lower, s.upper), tr.length_factor, tr.length_unit,
+        )  # fmt: skip
+
+    fit_ok = check(sol)
+    # A wrong basin leaves the true spiral's wobble in the residual: look for it with a
+    # looser test than the verdict's before trusting the fast path.
+    doubt = fit_ok.line_p is not None and fit_ok.line_p < TRUST_LINE_P
+    if s.field is None and "spin" in free_names and (
+        not fit_ok.ok or doubt or statistic < LR_TRUST
+    ):
+        s.exhaustive()
+        sol = s.best()
+        statistic = _likelihood_ratio(problem, sol.residual)
+        fit_ok = check(sol)
+
+    values_hat = canonical(problem.full(sol.x), "phase" in free_names)
+    residual, jac = sol.residual, sol.jacobian
+    if values_hat["alpha"] != problem.full(sol.x)["alpha"]:
+        # The Jacobian at the canonical point (alpha >= 0) for the covariance.
+        residual, jac = problem.residual_and_jacobian(problem.vector(values_hat))
+    scale = max(float(np.max(np.abs(problem.data))), float(np.max(np.abs(residual))), 1e-9)
+    unc = analyse(free_names, jac, residual, problem.n, loss, f_scale, opts.hac, scale)
+    no_alpha_info = "alpha" in unc.no_effect
+    rss0, p0 = problem.null_rss()
+    sigma0 = math.sqrt(rss0 / max(2 * problem.n - p0, 1))
+    detection = _detection(s, sol, statistic, no_alpha_info, sigma0)
+    not_determined = set(unc.no_effect)
+    for group in unc.confounded:
+        not_determined.update(group)
+    if detection is not None and not detection.detected:
+        not_determined.update(n for n in THRUST_ONLY if n in free_names)
+    if "alpha" in free_names and no_alpha_info:
+        not_determined.add("alpha")
+    solve = Solve(
+        names=tuple(free_names),
         values=values_hat,
-        track=tr,
-        missile=m,
-        loss=loss,
-        hac=opts.hac,
-        n_starts=n_tried,
-        units=units,
+        uncertainty=unc,
+        residual=residual,
+        jacobian=jac,
+        converged=sol.converged,
+        message=sol.message,
+        n_evaluations=problem.n_residual + problem.n_jacobian,
+        n_starts=s.n_starts,
+        not_determined=frozenset(not_determined),
+        detection=detection,
+        goodness=fit_ok,
+        estimator="least_squares",
+        seconds=time.perf_counter() - started,
     )
+    return build_result(solve, tr, m, loss, units, opts.hac, stated_noise)

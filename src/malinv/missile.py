@@ -130,6 +130,17 @@ class Missile:
             self.transverse_inertia_kg_m2,
         )
 
+    @property
+    def burn_s(self) -> tuple[float, float]:
+        """Table times (s from ignition) of the first and last nonzero thrust."""
+        t, v = self.thrust_n.time_s, self.thrust_n.value
+        on = np.flatnonzero(v != 0)
+        if on.size == 0:
+            return (0.0, 0.0)
+        lo = float(t[max(on[0] - 1, 0)]) if on[0] > 0 else float(t[0])
+        hi = float(t[min(on[-1] + 1, len(t) - 1)])
+        return (lo, hi)
+
     def knots_s(self) -> np.ndarray:
         """Table times (s from ignition) where any property changes slope or jumps."""
         return np.unique(np.concatenate([[0.0]] + [tb.time_s for tb in self.tables]))

@@ -1,4 +1,6 @@
-"""Plain-text reports of fit results, readable at a glance."""
+"""Plain-text reports of fit results, readable at a glance (in the manner of lmfit's
+``fit_report``): the verdict first, then the statistics, the parameters with their
+units, the correlations and the warnings."""
 
 from __future__ import annotations
 
@@ -15,24 +17,51 @@ def _fmt(value: float, digits: int = 6) -> str:
     return f"{value:.{digits}g}"
 
 
+def verdict(result) -> str:
+    """One line: is this a measurement, and was a malalignment detected?"""
+    r = result
+    det = r.detection
+    if r.goodness is not None and not r.goodness.ok:
+        return "NOT A MEASUREMENT: the model does not describe this track (see the warnings)"
+    if not r.converged:
+        return "NOT A MEASUREMENT: the estimator did not converge"
+    if det is None:
+        return "measurement (alpha fixed: no detection test)"
+    if det.threshold is None:
+        return "no information on alpha in this track"
+    if det.detected:
+        return (
+            f"malalignment DETECTED (p = {det.p_value:.2g}, likelihood ratio "
+            f"{det.statistic:.4g} > {det.threshold:.3g})"
+        )
+    limit = (
+        "" if det.alpha_upper95 is None else f": alpha < {det.alpha_upper95 * 1e3:.3g} mrad (95%)"
+    )
+    return f"NO malalignment detected (p = {det.p_value:.2g}){limit}"
+
+
 def fit_report(result, correlation_threshold: float = 0.5) -> str:
     """Text report of a :class:`~malinv.result.FitResult`.
 
-    Fit statistics, each parameter +/- its standard error with its unit and (for
-    alpha, spin and thrust_scale) the relative error in percent, the 95% interval
-    (and the one corrected for correlated residuals), correlations above
-    ``correlation_threshold``, dropouts and warnings.
+    The verdict (measurement or not, detection), fit statistics (chi-square,
+    reduced chi-square, AIC, BIC), each parameter +/- its standard error with its unit
+    and (for alpha, spin and thrust_scale) the relative error in percent, the 95%
+    interval (and the one corrected for correlated residuals), correlations above
+    ``correlation_threshold``, and the warnings.
     """
     r = result
     lines = [
         f"malinv fit of {r.source or 'a track'}: missile {r.missile}, {r.units} units, "
         f"{r.loss} loss",
+        f"  {verdict(r)}",
         f"  {r.n_samples} samples, t = {r.t[0]:.4g} to {r.t[-1]:.4g} s, "
         f"{r.n_dropouts} dropout{'s' if r.n_dropouts != 1 else ''} skipped",
-        f"  {'converged' if r.converged else 'NOT CONVERGED'} ({r.n_starts} starts, "
-        f"{r.n_evaluations} evaluations in the final fit); rms residual "
+        f"  {'converged' if r.converged else 'NOT CONVERGED'} ({r.n_starts} local fits, "
+        f"{r.n_evaluations} model evaluations, {r.seconds:.2f} s); rms residual "
         f"{_fmt(r.rms_residual, 4)} {r.length_unit}; noise sigma {_fmt(r.noise_sigma, 4)} "
         f"{r.length_unit}",
+        f"  chi-square {_fmt(r.chisqr, 5)} {r.chisqr_unit}, reduced {_fmt(r.redchi, 5)} "
+        f"{r.chisqr_unit}, dof {r.dof}, AIC {r.aic:.1f}, BIC {r.bic:.1f}",
         "",
         f"  {'parameter':<14} {'value':>12} {'stderr':>12}  {'unit':<6} {'rel.':>8}   "
         f"{'95% interval':<27} {'95%, correlated residuals':<27}",
@@ -68,10 +97,10 @@ def fit_report(result, correlation_threshold: float = 0.5) -> str:
     if phase.free and phase.identifiable:
         lines.append(f"  (phase = {math.degrees(phase.value):.2f} deg)")
     corr = []
-    names = [n for n in r.names if r.parameters[n].identifiable]
+    names = list(r.correlation.names)
     for i, a in enumerate(names):
         for b in names[i + 1 :]:
-            c = r.correlation[r.names.index(a), r.names.index(b)]
+            c = r.correlation[a, b]
             if abs(c) >= correlation_threshold:
                 corr.append(f"{a}-{b} {c:+.3f}")
     lines.append("")
@@ -80,6 +109,9 @@ def fit_report(result, correlation_threshold: float = 0.5) -> str:
     )
     if r.hac_bandwidth is not None:
         lines.append(f"  correlated-residual intervals: Newey-West, {r.hac_bandwidth} lags")
+    if r.detection is not None and r.detection.threshold is not None:
+        d = r.detection
+        lines.append(f"  detection: {d.method}; L1 {d.search_length:.4g}, L2 {d.search_area:.4g}")
     for text in r.warnings:
         lines.append(f"  warning: {text}")
     return "\n".join(line.rstrip() for line in lines)

@@ -1,6 +1,11 @@
-"""The result of a fit: a documented bag of fields, a stable repr, ``to_dict()``.
+"""The result layer: what every estimator (the fit, the filter) reports, one way.
 
-Text reports live in :mod:`malinv.report`, figures in :mod:`malinv.plots`.
+An estimator hands a :class:`Solve` (its values, covariance, residuals, status and
+verdicts, in SI) to :func:`build_result`, which converts to the track's units, makes
+the intervals and the plain-language warnings, and returns a :class:`FitResult`: a
+documented bag of fields with a stable repr and ``to_dict()`` (the JSON of
+CONVENTIONS.md). Text reports live in :mod:`malinv.report`, figures in
+:mod:`malinv.plots`.
 """
 
 from __future__ import annotations
@@ -11,11 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
+from .detection import Detection
+from .goodness import Goodness
 from .missile import Missile
-from .parameters import PARAMETERS, unit_of
+from .parameters import PARAMETERS, THRUST_ONLY, unit_of, wrap_phase
 from .report import fit_report
 from .track import Track
-from .uncertainty import Uncertainty, analyse, gauss_newton_decrement
+from .uncertainty import Uncertainty, information_inverse, t_quantile
 
 
 @dataclass(frozen=True)
@@ -33,7 +40,9 @@ class Estimate:
     identifiable
         Whether the data determine it (None for fixed parameters).
     stderr, ci95
-        Standard error and 95% interval (None if fixed or not identifiable).
+        Standard error and 95% interval (None if fixed or not identifiable). A phase
+        interval is wrapped into (-pi, pi]: ``lo > hi`` means it runs through pi. With
+        no malalignment detected, alpha's interval is ``[0, upper limit]``.
     stderr_hac, ci95_hac
         The same, corrected for correlated residuals (Newey-West), or None.
     """
@@ -61,6 +70,82 @@ class Estimate:
         }
 
 
+@dataclass(frozen=True)
+class NamedMatrix:
+    """A square matrix over named parameters (covariance, correlation).
+
+    ``m["alpha", "spin"]`` reads an entry by name; ``m.matrix`` is the array,
+    ``m.units`` the unit of each axis.
+    """
+
+    names: tuple[str, ...]
+    matrix: np.ndarray
+    units: tuple[str, ...] = ()
+
+    def __getitem__(self, key: tuple[str | int, str | int]) -> float:
+        i, j = (self.names.index(k) if isinstance(k, str) else k for k in key)
+        return float(self.matrix[i, j])
+
+    def __array__(self, dtype=None, copy=None) -> np.ndarray:
+        return np.asarray(self.matrix, dtype=dtype)
+
+    def to_dict(self, digits: int = 12) -> dict:
+        finite = np.where(np.isfinite(self.matrix), self.matrix, np.nan)
+        rows = [
+            [None if math.isnan(v) else float(f"{v:.{digits}g}") for v in row] for row in finite
+        ]
+        out = {"names": list(self.names), "matrix": rows}
+        if self.units:
+            out["units"] = list(self.units)
+        return out
+
+
+@dataclass(frozen=True)
+class Solve:
+    """What an estimator hands to :func:`build_result` (SI units).
+
+    Attributes
+    ----------
+    names
+        The free parameters, in the estimator's order.
+    values
+        Every parameter's value (SI, canonical: alpha >= 0, phase in (-pi, pi]).
+    uncertainty
+        Covariance and identifiability of the free parameters.
+    residual
+        Model minus measured, m (x rows then y rows).
+    jacobian
+        d(residual)/d(free parameters), or None.
+    converged, message
+        The estimator's status, in its own words.
+    n_evaluations, n_starts
+        Model integrations, and local fits (or filter passes) made.
+    not_determined
+        Free parameters the data cannot determine.
+    detection, goodness
+        The verdicts (None: not applicable).
+    estimator
+        ``"least_squares"`` or ``"ukf"``.
+    seconds
+        Wall time of the estimate.
+    """
+
+    names: tuple[str, ...]
+    values: dict[str, float]
+    uncertainty: Uncertainty
+    residual: np.ndarray
+    jacobian: np.ndarray | None
+    converged: bool
+    message: str
+    n_evaluations: int
+    n_starts: int
+    not_determined: frozenset[str]
+    detection: Detection | None
+    goodness: Goodness | None
+    estimator: str
+    seconds: float
+
+
 @dataclass(frozen=True, repr=False)
 class FitResult:
     """A fitted track.
@@ -70,10 +155,10 @@ class FitResult:
     parameters
         Every model parameter, by name (alpha, phase, spin, ignition_time, offset_x,
         offset_y, thrust_scale), as :class:`Estimate`.
-    correlation
-        Correlation matrix of the free, identifiable parameters; ``names`` orders it.
     names
         The free parameters, in solver order.
+    covariance, correlation
+        :class:`NamedMatrix` of the free parameters, in their reporting units.
     noise_sigma
         Noise standard deviation estimated from the residuals, track length unit.
     length_unit
@@ -82,33 +167,38 @@ class FitResult:
         Samples used, and rows skipped as dropouts.
     converged
         Whether the solver met its tolerances, or a Gauss-Newton step would lower
-        the residual sum of squares by less than 1e-4 sigma^2 (the fit sits at the
-        optimum, if need be anywhere along a flat valley of confounded parameters).
-    missile
-        Missile name.
-    loss, units
-        Loss function and model arithmetic used.
+        the residual sum of squares by less than 1e-4 sigma^2.
+    missile, loss, units
+        Missile name, loss function and model arithmetic.
     rms_residual
         Root-mean-square residual, track length unit.
     dof
         Residual degrees of freedom (2 n - number of free parameters).
-    n_evaluations
-        Model integrations (with sensitivities) in the final fit.
-    n_starts
-        Local fits started by the global search.
+    chisqr, redchi, aic, bic
+        Chi-square (sum of squared residuals over the stated camera noise squared;
+        without one, in the track's length unit squared, as lmfit does unweighted),
+        reduced chi-square, and Akaike and Bayesian information criteria
+        ``N ln(chisqr / N) + 2 p`` and ``N ln(chisqr / N) + p ln N``.
+    detection
+        :class:`~malinv.detection.Detection` (None when alpha is fixed).
+    goodness
+        :class:`~malinv.goodness.Goodness`: whether the model describes the track.
+    n_evaluations, n_starts
+        Model integrations, and local fits started.
     hac_bandwidth
         Lags of the Newey-West correction (None if not computed).
     warnings
-        Plain-language caveats (unidentifiable parameters, poor fit, ...).
+        Plain-language caveats.
     t, x, y, x_fit, y_fit
         Sample times (s), measured and fitted nozzle positions (track length unit).
-    message
-        The solver's message.
+    source, message, estimator, seconds
+        The track's file, the estimator's message and name, its wall time (s).
     """
 
     parameters: dict[str, Estimate]
-    correlation: np.ndarray
     names: tuple[str, ...]
+    covariance: NamedMatrix
+    correlation: NamedMatrix
     noise_sigma: float
     length_unit: str
     n_samples: int
@@ -119,6 +209,12 @@ class FitResult:
     units: str
     rms_residual: float
     dof: int
+    chisqr: float
+    redchi: float
+    aic: float
+    bic: float
+    detection: Detection | None
+    goodness: Goodness | None
     n_evaluations: int
     n_starts: int
     hac_bandwidth: int | None
@@ -130,6 +226,9 @@ class FitResult:
     y_fit: np.ndarray = field(repr=False)
     source: str = ""
     message: str = ""
+    estimator: str = "least_squares"
+    seconds: float = 0.0
+    chisqr_unit: str = ""
 
     def __repr__(self) -> str:
         parts = []
@@ -138,10 +237,18 @@ class FitResult:
             if est.free:
                 se = f" +/- {est.stderr:.3g}" if est.stderr is not None else " (not identifiable)"
                 parts.append(f"{name}={est.value:.6g}{se}")
+        detected = "" if self.detection is None else f", detected={self.detection.detected}"
         return (
             f"FitResult({', '.join(parts)}, noise_sigma={self.noise_sigma:.3g} "
-            f"{self.length_unit}, n_samples={self.n_samples}, converged={self.converged})"
+            f"{self.length_unit}, n_samples={self.n_samples}, converged={self.converged}"
+            f"{detected})"
         )
+
+    @property
+    def measurement(self) -> bool:
+        """Whether the values are a measurement: converged, and the model describes
+        the track."""
+        return self.converged and (self.goodness is None or self.goodness.ok)
 
     @property
     def residual_x(self) -> np.ndarray:
@@ -158,10 +265,7 @@ class FitResult:
         return self.parameters[name].value
 
     def to_dict(self) -> dict:
-        """The JSON object of CONVENTIONS.md (plus extra keys)."""
-        names = [n for n in self.names if self.parameters[n].identifiable]
-        index = [self.names.index(n) for n in names]
-        corr = self.correlation[np.ix_(index, index)] if names else np.zeros((0, 0))
+        """The JSON object of CONVENTIONS.md (plus extra keys); finite numbers only."""
         return {
             "parameters": {name: self.parameters[name].to_dict() for name in PARAMETERS},
             "noise_sigma": {"value": self.noise_sigma, "unit": self.length_unit},
@@ -169,15 +273,25 @@ class FitResult:
             "n_dropouts": self.n_dropouts,
             "converged": self.converged,
             "missile": self.missile,
+            "detection": None if self.detection is None else self.detection.to_dict(),
+            "goodness_of_fit": None if self.goodness is None else self.goodness.to_dict(),
+            "measurement": self.measurement,
+            "estimator": self.estimator,
             "track": self.source,
             "loss": self.loss,
             "units": self.units,
             "rms_residual": {"value": self.rms_residual, "unit": self.length_unit},
             "dof": self.dof,
-            "correlation": {"names": names, "matrix": np.round(corr, 6).tolist()},
+            "chisqr": {"value": self.chisqr, "unit": self.chisqr_unit},
+            "redchi": {"value": self.redchi, "unit": self.chisqr_unit},
+            "aic": self.aic,
+            "bic": self.bic,
+            "covariance": self.covariance.to_dict(),
+            "correlation": self.correlation.to_dict(6),
             "hac_bandwidth": self.hac_bandwidth,
             "n_evaluations": self.n_evaluations,
             "n_starts": self.n_starts,
+            "seconds": self.seconds,
             "warnings": list(self.warnings),
         }
 
@@ -186,7 +300,7 @@ class FitResult:
         return fit_report(self, correlation_threshold)
 
     def plot(self, path: str | Path) -> Path:
-        """Write a figure of the fit to ``path`` (PNG); see :func:`malinv.plots.plot_fit`."""
+        """Write a figure of the fit to ``path`` (PNG, PDF or SVG by its extension)."""
         from .plots import plot_fit
 
         return plot_fit(self, path)
@@ -196,119 +310,167 @@ def _interval(value: float, se: float, q: float, name: str) -> tuple[float, floa
     lo, hi = value - q * se, value + q * se
     if name == "alpha":
         lo = max(lo, 0.0)  # alpha >= 0 by convention
+    if name == "phase":
+        if q * se >= math.pi:
+            return (-math.pi, math.pi)
+        return (wrap_phase(lo), wrap_phase(hi))
     return (lo, hi)
 
 
+def _conditional_stderr(jac: np.ndarray, names: list[str], sigma: float, name: str,
+                        held: set[str]) -> float:  # fmt: skip
+    """Standard error of ``name`` with the parameters in ``held`` fixed."""
+    keep = [j for j, n in enumerate(names) if n == name or n not in held]
+    inv = information_inverse(jac[:, keep])
+    k = keep.index(names.index(name))
+    return sigma * math.sqrt(max(inv[k, k], 0.0))
+
+
 def build_result(
-    problem,
-    solution,
-    values: dict[str, float],
+    solve: Solve,
     track: Track,
     missile: Missile,
     loss: str,
-    hac: bool,
-    n_starts: int,
     units: str,
+    hac: bool,
+    stated_noise_m: float | None,
 ) -> FitResult:
-    """Assemble a :class:`FitResult` from the solver's output (internal)."""
-    names = list(problem.free)
-    residual, jac = problem.evaluate(np.array([values[n] for n in names]))
-    n = len(problem.t)
-    unc: Uncertainty = analyse(names, values, jac, residual, n, loss != "linear", hac)
+    """Assemble a :class:`FitResult` from an estimator's :class:`Solve`."""
+    names = list(solve.names)
+    unc = solve.uncertainty
     factor = track.length_factor
-    se = unc.stderr()
-    se_hac = unc.stderr(hac=True) if hac else None
-    q = unc.t_quantile
+    scales = np.array([1.0 / factor if n.startswith("offset") else 1.0 for n in names])
+    cov = unc.covariance * np.outer(scales, scales)
+    cov_hac = None if unc.covariance_hac is None else unc.covariance_hac * np.outer(scales, scales)
+    q = t_quantile(unc.dof)
+    det = solve.detection
     estimates: dict[str, Estimate] = {}
     for name in PARAMETERS:
         scale = 1.0 / factor if name.startswith("offset") else 1.0
-        value = values[name] * scale
+        value = solve.values[name] * scale
         unit = unit_of(name, track.length_unit)
         if name not in names:
             estimates[name] = Estimate(name, value, unit, free=False, identifiable=None)
             continue
         k = names.index(name)
-        ok = unc.identifiable[name] and math.isfinite(se[k])
-        if not ok:
+        se = math.sqrt(cov[k, k]) if np.isfinite(cov[k, k]) and cov[k, k] >= 0 else math.nan
+        if name in solve.not_determined or not math.isfinite(se):
             estimates[name] = Estimate(name, value, unit, free=True, identifiable=False)
             continue
-        s = float(se[k] * scale)
-        s_hac = float(se_hac[k] * scale) if se_hac is not None else None
-        estimates[name] = Estimate(
-            name,
-            value,
-            unit,
-            free=True,
-            identifiable=True,
-            stderr=s,
-            ci95=_interval(value, s, q, name),
-            stderr_hac=s_hac,
-            ci95_hac=_interval(value, s_hac, q, name) if s_hac is not None else None,
-        )
-    model_xy = residual + problem.data
-    warnings = _warnings(estimates, unc, values, track, missile.law)
-    rms = math.sqrt(float(residual @ residual) / len(residual)) / factor
+        se_hac = None
+        if cov_hac is not None and np.isfinite(cov_hac[k, k]):
+            se_hac = math.sqrt(max(cov_hac[k, k], 0.0))
+        ci = _interval(value, se, q, name)
+        ci_hac = _interval(value, se_hac, q, name) if se_hac is not None else None
+        if name == "alpha" and det is not None and not det.detected and det.alpha_upper95:
+            ci = (0.0, det.alpha_upper95)
+            ci_hac = (0.0, det.alpha_upper95) if ci_hac is not None else None
+        estimates[name] = Estimate(name, value, unit, True, True, se, ci, se_hac, ci_hac)
+
+    determined = [n for n in names if estimates[n].identifiable]
+    index = [names.index(n) for n in determined]
+    sub = cov[np.ix_(index, index)]
+    sd = np.sqrt(np.clip(np.diag(sub), 1e-300, None))
+    corr = np.clip(sub / np.outer(sd, sd), -1.0, 1.0) if index else np.zeros((0, 0))
+    units_axes = tuple(unit_of(n, track.length_unit) for n in determined)
+    n = track.t.size
+    residual = solve.residual
+    rss = float(residual @ residual)
+    n_res = residual.size
+    if stated_noise_m:
+        chisqr, chi_unit = rss / stated_noise_m**2, "1"
+    else:
+        chisqr, chi_unit = rss / factor**2, f"{track.length_unit}^2"
+    p = len(names)
+    log_term = n_res * math.log(max(chisqr, 1e-300) / n_res)
+    model_xy = residual + np.concatenate([track.x, track.y])
     return FitResult(
         parameters=estimates,
-        correlation=unc.correlation(),
         names=tuple(names),
+        covariance=NamedMatrix(tuple(determined), cov[np.ix_(index, index)], units_axes),
+        correlation=NamedMatrix(tuple(determined), corr),
         noise_sigma=unc.sigma / factor,
         length_unit=track.length_unit,
         n_samples=n,
         n_dropouts=track.n_dropouts,
-        converged=bool(
-            solution.status > 0 or gauss_newton_decrement(jac, residual) < 1e-4 * unc.sigma**2
-        ),
+        converged=bool(solve.converged),
         missile=missile.name,
         loss=loss,
         units=units,
-        rms_residual=rms,
+        rms_residual=math.sqrt(rss / max(n_res, 1)) / factor,
         dof=unc.dof,
-        n_evaluations=int(solution.nfev),
-        n_starts=n_starts,
-        hac_bandwidth=unc.hac_bandwidth,
-        warnings=tuple(warnings),
-        t=problem.t.copy(),
-        x=problem.data[:n] / factor,
-        y=problem.data[n:] / factor,
+        chisqr=chisqr,
+        redchi=chisqr / unc.dof,
+        aic=log_term + 2 * p,
+        bic=log_term + p * math.log(n_res),
+        detection=det,
+        goodness=solve.goodness,
+        n_evaluations=solve.n_evaluations,
+        n_starts=solve.n_starts,
+        hac_bandwidth=unc.hac_bandwidth if hac else None,
+        warnings=tuple(_warnings(solve, estimates, names, track, missile.law)),
+        t=track.t.copy(),
+        x=track.x / factor,
+        y=track.y / factor,
         x_fit=model_xy[:n] / factor,
         y_fit=model_xy[n:] / factor,
         source=track.source,
-        message=str(solution.message),
+        message=solve.message,
+        estimator=solve.estimator,
+        seconds=solve.seconds,
+        chisqr_unit=chi_unit,
     )
 
 
 def _warnings(
-    estimates: dict[str, Estimate], unc: Uncertainty, values: dict, track: Track, law: str
+    solve: Solve, estimates: dict[str, Estimate], names: list[str], track: Track, law: str
 ) -> list[str]:
     out: list[str] = []
-    alpha = estimates["alpha"]
-    weak = [n for n, e in estimates.items() if e.free and e.identifiable is False]
+    unc, det, gof, values = solve.uncertainty, solve.detection, solve.goodness, solve.values
+    if gof is not None and not gof.ok:
+        out.append(
+            "the model does not describe this track, so the values are not a measurement: "
+            + "; ".join(gof.reasons)
+            + ". Check the missile, the units and the track."
+        )
+    if not solve.converged:
+        out.append(f"the estimator did not converge ({solve.message}).")
+    if det is not None:
+        if det.threshold is None:
+            out.append(f"alpha cannot be determined: {det.method}.")
+        elif not det.detected:
+            limit = det.alpha_upper95
+            text = (
+                f"no malalignment detected (p = {det.p_value:.2g} over the search): "
+                f"alpha < {limit * 1e3:.3g} mrad (95% upper limit)" if limit is not None
+                else f"no malalignment detected (p = {det.p_value:.2g} over the search)"
+            )  # fmt: skip
+            thrust_only = [n for n in THRUST_ONLY if n in names]
+            if thrust_only:
+                text += f", so {', '.join(thrust_only)} cannot be determined"
+            if "spin" in names:
+                text += "; a known spin (--fix spin or --spin-range) gives a tighter limit"
+            out.append(text + ".")
+    for name in unc.no_effect:
+        if name != "alpha" or det is None:
+            out.append(f"{name} has no visible effect on this track; fix it.")
     for group in unc.confounded:
-        if len(group) == 1:
-            out.append(f"{group[0]} has no visible effect on this track; fix it.")
-            continue
         text = (
             f"{' and '.join(group)} are determined only in combination (their correlation is "
             "1 to within the noise); fix all but one of them to estimate the rest."
         )
-        if set(group) == {"alpha", "thrust_scale"} and unc.alpha_stderr_conditional:
+        if set(group) == {"alpha", "thrust_scale"} and solve.jacobian is not None:
             # Small angles: M ~ L s T alpha_eff, with alpha_eff = alpha (constant law) or
             # alpha s T / T_ref (proportional law): the track fixes alpha s^m.
+            se = _conditional_stderr(solve.jacobian, names, unc.sigma, "alpha", {"thrust_scale"})
             power = 2 if law == "proportional" else 1
             scale = values["thrust_scale"] ** power
             combo = "alpha * thrust_scale" + ("^2" if power == 2 else "")
             text += (
                 f" The data determine {combo} = {values['alpha'] * scale:.6g} "
-                f"+/- {unc.alpha_stderr_conditional * scale:.2g} rad."
+                f"+/- {se * scale:.2g} rad."
             )
         out.append(text)
-    thrust_only = [n for n in weak if not any(n in g for g in unc.confounded)]
-    if thrust_only and alpha.free:
-        out.append(
-            f"The track shows no malalignment response distinguishable from noise "
-            f"(alpha is consistent with 0), so {', '.join(thrust_only)} cannot be determined."
-        )
     if values["alpha"] < 0:
         out.append(
             "alpha < 0 with the phase fixed: the malalignment points opposite "

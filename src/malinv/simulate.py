@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -16,6 +17,9 @@ from . import _compiled, integrator, model, units
 from .errors import InputError, finite
 from .integrator import DEFAULT_CONTROL, StepControl, nozzle_xy
 from .missile import Missile, load_missile
+
+if TYPE_CHECKING:
+    from .track import Track
 
 UNIT_SYSTEMS = ("consistent", "report")
 REPORT_MOMENT_FACTOR = units.INCH_M / units.FOOT_M  # in-lb / slug-in^2 taken as rad/s^2
@@ -147,6 +151,36 @@ class SimulationResult:
         p = step_params(pr["alpha"], pr["phase"], pr["ignition_time"], pr["thrust_scale"])
         x_dot = state_derivative(setup, self.state, self.t, p)
         return nutation_rates(self.state, x_dot)
+
+    def to_track(
+        self,
+        noise: float = 0.0,
+        seed: int | np.random.Generator | None = 0,
+        length_unit: str = "in",
+        source: str = "<simulated>",
+    ) -> Track:
+        """The nozzle track as a :class:`~malinv.track.Track`, with camera noise.
+
+        Parameters
+        ----------
+        noise
+            White Gaussian noise sigma on x and y, in ``length_unit``.
+        seed
+            Seed (or a numpy Generator) of the noise: the same seed, the same track.
+        length_unit
+            The track's length unit (in, ft, mm, cm, m).
+        """
+        from .track import Track
+
+        factor = units.length_factor(length_unit)
+        x, y = self.x.copy(), self.y.copy()
+        if noise:
+            if not (math.isfinite(noise) and noise > 0):
+                raise InputError("simulate", "noise", f"must be a positive number, got {noise!r}")
+            rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+            shake = rng.normal(0.0, noise * factor, size=(2, len(self.t)))
+            x, y = x + shake[0], y + shake[1]
+        return Track(self.t.copy(), x, y, length_unit, source=source)
 
     def __repr__(self) -> str:
         p = ", ".join(f"{k}={v:.6g}" for k, v in self.params.items())

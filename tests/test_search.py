@@ -1,0 +1,109 @@
+"""The fit's global search: the global optimum on every valid track.
+
+"Global" means no local fit, the one started at the truth included, reaches a lower
+cost. The grid is dense in spin (every 0.1 rev/s: the basins of the cost are about
+1 rev/s wide and the right one's dip a tenth of that), and covers long tracks, slow
+and fast cameras, high spins and unknown ignition times.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import assert_global, noisy_track
+from malinv import fit, read_track
+from malinv.cli import main
+
+
+def _truth(rng: np.random.Generator, spin: float) -> dict:
+    return {
+        "alpha": float(10 ** rng.uniform(np.log10(5e-4), np.log10(5e-3))),
+        "phase": float(rng.uniform(-np.pi, np.pi)),
+        "spin": spin,
+    }
+
+
+def _check(track, truth, free=(), near=True, **truth_extra):
+    result = fit(track, free=free)
+    start = dict(truth, **truth_extra)
+    assert_global(track, result, start, free=free)
+    assert result.converged and result.detection.detected
+    if near:
+        for name, value in start.items():
+            est = result.parameters[name]
+            assert abs(est.value - value) < 5 * est.stderr, (name, start, result)
+    return result
+
+
+@pytest.mark.parametrize(
+    ("argv", "truth"),
+    [
+        (["--alpha", "0.001", "--spin", "6.9"], {"alpha": 1e-3, "phase": 0.0, "spin": 6.9}),
+        (
+            ["--alpha", "0.003", "--phase", "0.7", "--spin", "5.3", "--t-end", "3"],
+            {"alpha": 3e-3, "phase": 0.7, "spin": 5.3},
+        ),
+    ],
+    ids=["6.9 rev/s between the old scan points", "3 s track"],
+)
+def test_the_reported_tracks_fit_to_the_truth(tmp_path, argv, truth):
+    out = tmp_path / "t.csv"
+    assert main(["simulate", *argv, "--noise", "0.02", "--seed", "1", "-o", str(out)]) == 0
+    track = read_track(out)
+    _check(track, truth)
+
+
+def test_every_tenth_of_a_rev_per_second_from_0_to_15():
+    rng = np.random.default_rng(2026)
+    for k, spin in enumerate(np.round(np.arange(0.0, 15.0001, 0.1), 1)):
+        truth = _truth(rng, float(spin))
+        track = noisy_track(**truth, seed=1000 + k)
+        _check(track, truth)
+
+
+@pytest.mark.parametrize("t_end", [2.0, 3.0, 5.0, 10.0])
+def test_long_tracks_record_the_swing_after_burnout(t_end):
+    rng = np.random.default_rng(int(t_end * 10))
+    for k, spin in enumerate([0.7, 5.3, 12.4]):
+        truth = _truth(rng, spin)
+        track = noisy_track(**truth, seed=2000 + k, t_end=t_end)
+        _check(track, truth)
+
+
+@pytest.mark.parametrize(
+    ("rate", "spins"),
+    [(100.0, [3.1, 18.6, 44.0]), (300.0, [9.7, 31.3]), (3000.0, [2.2, 27.5]), (10000.0, [6.4])],
+)
+def test_slow_and_fast_cameras(rate, spins):
+    rng = np.random.default_rng(int(rate))
+    for k, spin in enumerate(spins):
+        truth = _truth(rng, spin)
+        track = noisy_track(**truth, seed=3000 + k, rate=rate)
+        _check(track, truth)
+
+
+def test_high_and_negative_spins():
+    rng = np.random.default_rng(5)
+    for k, spin in enumerate([22.3, 36.8, 49.5, -7.3, -31.1]):
+        truth = _truth(rng, spin)
+        truth["alpha"] *= 4  # the response falls as spin^-1.8
+        track = noisy_track(**truth, seed=4000 + k)
+        _check(track, truth)
+
+
+@pytest.mark.parametrize("ignition", [0.05, 0.4, 1.5])
+def test_ignition_anywhere_in_the_track(ignition):
+    rng = np.random.default_rng(int(ignition * 100))
+    truth = _truth(rng, 6.6)
+    track = noisy_track(**truth, seed=5000, t_end=3.0, ignition_time=ignition)
+    _check(track, truth, free=["ignition_time"], ignition_time=ignition)
+
+
+def test_short_tracks():
+    rng = np.random.default_rng(3)
+    for k, (t_end, spin) in enumerate([(0.3, 4.0), (0.3, 11.7), (0.6, 8.2)]):
+        truth = _truth(rng, spin)
+        truth["alpha"] = 5e-3
+        track = noisy_track(**truth, seed=6000 + k, t_end=t_end)
+        _check(track, truth)
