@@ -104,7 +104,7 @@ def test_bad_api_arguments():
         fit(track, loss="cauchy")
     with pytest.raises(InputError, match="both free and fixed"):
         fit(track, free=["thrust_scale"], fixed={"thrust_scale": 1.0})
-    with pytest.raises(InputError, match="alpha = -0.003 rad is outside"):
+    with pytest.raises(InputError, match=r"alpha = -0.003 rad is outside"):
         fit(track, fixed={"alpha": -0.003})
     with pytest.raises(InputError, match="thrust_scale = 0 is outside"):
         fit(track, fixed={"thrust_scale": 0.0})

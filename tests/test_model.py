@@ -3,6 +3,8 @@ sensitivities."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -192,3 +194,65 @@ def test_without_a_compiler_the_virtual_machine_gives_the_same_track(typical):
     vm = np.array(json.loads(out.stdout))
     compiled = simulate(typical, 3e-3, 0.4, 5.0, t=np.linspace(0, 1, 11)).x
     np.testing.assert_allclose(vm, compiled, rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize(
+    ("missile", "alpha", "spin", "t_end"),
+    [
+        ("report-typical", 0.2, 0.0, 1.2),  # the fit's alpha bound, no spin: whirls
+        ("report-typical", 0.2, 50.0, 1.2),  # both bounds
+        ("report-typical", 1e-3, 50.0, 10.0),  # high spin, long track
+        ("report-typical", 5e-3, 0.0, 1.2),  # large nutation (2.2 rad)
+        ("report-square-wave", 0.2, 15.0, 3.0),
+        ("report-typical", 0.05, 30.0, 3.0),
+    ],
+)
+def test_halving_the_steps_changes_the_track_by_less_than_the_tolerance(
+    missile, alpha, spin, t_end
+):
+    """The default step control keeps the track within 1e-9 in everywhere in the
+    fit's bounds: halving both the panel length and the turn per substep moves it by
+    less than that."""
+    setup = Setup(load_missile(missile))
+    t = np.arange(int(t_end * 1000) + 1) / 1000
+    default, _ = nozzle_track(setup, alpha, 0.3, spin, t)
+    finer = StepControl(h_max_s=0.005, max_turn_rad=0.075)
+    halved, _ = nozzle_track(setup, alpha, 0.3, spin, t, control=finer)
+    assert np.abs(default - halved).max() / INCH_M < 1e-9
+
+
+def test_the_square_wave_missile_at_a_huge_alpha_is_integrated_not_nan():
+    """alpha = 1.5 rad whirls the square-wave missile 150 times round the pivot in
+    1.2 s (1355 rad/s); the step control follows it and the track is finite and
+    converged (it used to be 2400 NaN cells)."""
+    setup = Setup(load_missile("report-square-wave"))
+    t = np.arange(1201) / 1000
+    default, _ = nozzle_track(setup, 1.5, 0.0, 0.0, t)
+    halved, _ = nozzle_track(setup, 1.5, 0.0, 0.0, t, control=StepControl(0.005, 0.075))
+    assert np.all(np.isfinite(default))
+    assert np.abs(default - halved).max() / INCH_M < 5e-9
+
+
+def test_a_motion_too_violent_to_integrate_is_a_computation_error(tmp_path, capsys):
+    from malinv import ComputationError
+    from malinv.cli import main
+
+    m = load_missile("report-typical")
+    feather = m.with_options(
+        transverse_inertia_kg_m2=type(m.transverse_inertia_kg_m2)(
+            m.transverse_inertia_kg_m2.time_s, m.transverse_inertia_kg_m2.value * 1e-15
+        )
+    )
+    with pytest.raises(ComputationError):
+        simulate(feather, 5e-3)
+    with pytest.raises(ComputationError, match="more than 100 integration steps"):
+        simulate(m, 5e-3, spin=5.0, control=StepControl(max_steps=100))
+    out = tmp_path / "t.csv"
+    # The CLI: exit 1 with one line, and no file.
+    toml = tmp_path / "feather.toml"
+    text = (Path(__file__).parents[1] / "src/malinv/missiles/report-typical.toml").read_text()
+    toml.write_text(text.replace("39196.92, 17889.7595", "3.919692e-11, 1.78897595e-11"))
+    assert main(["simulate", "--missile", str(toml), "--alpha", "0.005", "-o", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("malinv: cannot compute:") and err.count("\n") == 1
+    assert not out.exists()

@@ -37,6 +37,8 @@ from dataclasses import dataclass
 import numpy as np
 
 LEVEL = 0.05
+CALIBRATION_DRAWS = 2000
+CALIBRATION_SEED = 20261214
 
 
 @dataclass(frozen=True)
@@ -119,6 +121,57 @@ def threshold(k: int, length: float, area: float = 0.0, level: float = LEVEL) ->
         else:
             hi = mid
     return 0.5 * (lo + hi)
+
+
+def null_maxima(basis: np.ndarray, k: int, draws: int = CALIBRATION_DRAWS) -> np.ndarray:
+    """Monte Carlo maxima of the null field over a scan grid, sorted.
+
+    ``basis`` (m, r) holds the unit templates' coordinates in an orthonormal basis of
+    their span (:class:`malinv.search.Field`): under the null their projections of
+    white noise are ``conj(basis) w`` with ``w`` standard complex normal (each part of
+    variance 1), so the field is ``|.|^2`` (k = 2) or its real part squared (k = 1).
+    The draws come from a fixed seed: the same track, the same p-value.
+    """
+    rng = np.random.default_rng(CALIBRATION_SEED)
+    out = np.empty(draws)
+    conj = np.conj(basis)
+    for lo in range(0, draws, 500):
+        n = min(500, draws - lo)
+        w = rng.standard_normal((basis.shape[1], n)) + 1j * rng.standard_normal((basis.shape[1], n))
+        proj = conj @ w
+        field = np.abs(proj) ** 2 if k == 2 else proj.real**2
+        out[lo : lo + n] = field.max(axis=0)
+    return np.sort(out)
+
+
+def calibrated_p(u: float, maxima: np.ndarray) -> float:
+    """P(max > u) from sorted null maxima; beyond their 99th percentile the
+    chi-square tail ``exp(-u / 2)`` carries the estimate on."""
+    m = len(maxima)
+    u99 = float(maxima[int(0.99 * m)])
+    if u <= u99:
+        return float((1 + np.count_nonzero(maxima >= u)) / (m + 1))
+    return float(0.01 * math.exp(-(u - u99) / 2.0))
+
+
+def calibrated(statistic: float, k: int, basis: np.ndarray, upper_limit, method: str) -> Detection:
+    """The verdict with the null distribution from :func:`null_maxima`; the search
+    extent is reported as the basis rank (in ``search_area``) for information."""
+    maxima = null_maxima(basis, k)
+    p = calibrated_p(statistic, maxima)
+    detected = p < LEVEL
+    limit = None if detected else upper_limit()
+    return Detection(
+        detected=bool(detected),
+        p_value=p,
+        alpha_upper95=limit,
+        method=method,
+        statistic=float(statistic),
+        threshold=float(np.quantile(maxima, 1.0 - LEVEL)),
+        dof=k,
+        search_length=0.0,
+        search_area=float(basis.shape[1]),
+    )
 
 
 def metric_extent(

@@ -46,7 +46,7 @@ from .parameters import (
 from .result import FitResult, Solve, build_result
 from .simulate import Setup, nozzle_track
 from .track import Track, read_track
-from .uncertainty import analyse, noise_from_differences
+from .uncertainty import analyse, information_inverse, noise_from_differences
 
 LOSSES = lsq.LOSSES
 LR_TRUST = 10000.0
@@ -333,7 +333,7 @@ class _Search:
             start = float(self.ignitions.min())
             window = (start, start + self.burn + 0.25 + float(np.ptp(self.ignitions)))
             spins = scanner.fast_spins(self.spin_range, MAX_SPIN_REV_S, window)
-            self.local_fits(scanner.basins(scanner.profile(spins)))
+            self.local_fits(scanner.basins(scanner.profile(spins), self.spin_range))
         else:
             self.exhaustive()
 
@@ -349,7 +349,7 @@ class _Search:
         self.field, self.field_spins = scan.field, scan.spins
         self.field_scanner = scanner
         if "spin" in self.problem.free:
-            self.local_fits(scanner.basins(scan))
+            self.local_fits(scanner.basins(scan, self.spin_range))
         else:
             order = np.argsort(scan.cost)
             self.local_fits([scan.candidates[i] for i in order[:1]])
@@ -405,15 +405,48 @@ def _detection(
         method = f"likelihood ratio, chi-square({k}) field over {where} (metric bounded)"
         return det.detect(statistic, k, length, 0.0, None, method)
     f = s.field
-    length, area = det.metric_extent(f.overlap_spin, f.overlap_ignition, f.overlap_diagonal)
-    method = f"likelihood ratio, chi-square({k}) field over {where} (Euler characteristic)"
-    found = det.detect(statistic, k, length, area, None, method)
-    if found.detected:
-        return found
     q = f.projection / max(sigma0, 1e-300)
     scale = sigma0 * s.field_scanner.base_alpha
-    upper = det.alpha_upper_limit(q.real if k == 1 else np.abs(q), f.norm, scale, k)
-    return det.detect(statistic, k, length, area, min(upper, MAX_ALPHA_RAD), method)
+
+    def upper() -> float:
+        limit = det.alpha_upper_limit(q.real if k == 1 else np.abs(q), f.norm, scale, k)
+        return min(limit, MAX_ALPHA_RAD)
+
+    grid_statistic = float(np.max(np.abs(q) ** 2 if k == 2 else q.real**2))
+    if f.basis is not None:
+        method = (
+            f"likelihood ratio, maximum over {where}; null distribution by Monte Carlo "
+            f"over the scan's templates (rank {f.basis.shape[1]})"
+        )
+        return det.calibrated(grid_statistic, k, f.basis, upper, method)
+    length, area = det.metric_extent(f.overlap_spin, f.overlap_ignition, f.overlap_diagonal)
+    method = f"likelihood ratio, chi-square({k}) field over {where} (Euler characteristic)"
+    found = det.detect(grid_statistic, k, length, area, None, method)
+    if found.detected:
+        return found
+    return det.detect(grid_statistic, k, length, area, upper(), method)
+
+
+def cramer_rao(
+    t_s: np.ndarray,
+    values: dict[str, float],
+    noise_m: float,
+    missile: Missile | str = "report-typical",
+    free: tuple[str, ...] | list[str] = DEFAULT_FREE,
+    units: str = "consistent",
+    inertia_rate_terms: bool = False,
+) -> dict[str, float]:
+    """Cramér-Rao bounds (standard deviations, SI; spin in rev/s) of the free
+    parameters for white noise of ``noise_m`` (m) on x and y at times ``t_s`` (s),
+    at the parameter ``values`` (defaults for the rest): ``sigma^2 (J^T J)^-1``."""
+    full = dict(DEFAULT_VALUES, **values)
+    names = expand_names(list(free), "cramer_rao", "free")
+    setup = Setup(load_missile(missile), units, inertia_rate_terms)
+    zeros = np.zeros(len(t_s))
+    problem = TrackProblem(setup, np.asarray(t_s, float), zeros, zeros, names, full)
+    _, jac = problem.residual_and_jacobian(problem.vector(full))
+    cov = noise_m**2 * information_inverse(jac)
+    return {n: float(math.sqrt(max(cov[k, k], 0.0))) for k, n in enumerate(names)}
 
 
 def local_fit(
@@ -540,8 +573,10 @@ def fit(
     # A wrong basin leaves the true spiral's wobble in the residual: look for it with a
     # looser test than the verdict's before trusting the fast path.
     doubt = fit_ok.line_p is not None and fit_ok.line_p < TRUST_LINE_P
-    if s.field is None and "spin" in free_names and (
-        not fit_ok.ok or doubt or statistic < LR_TRUST
+    if (
+        s.field is None
+        and "spin" in free_names
+        and (not fit_ok.ok or doubt or statistic < LR_TRUST)
     ):
         s.exhaustive()
         sol = s.best()

@@ -50,7 +50,7 @@ class StepControl:
     """
 
     h_max_s: float = 0.01
-    max_turn_rad: float = 0.2
+    max_turn_rad: float = 0.15
     max_steps: int = 50_000_000
 
 

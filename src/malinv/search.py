@@ -43,6 +43,7 @@ SCAN_SAMPLES = 600
 FAST_GRID = 1024
 EXHAUSTIVE_GRID = 4096
 EXHAUSTIVE_SAMPLES = 20000
+CALIBRATION_SAMPLES = 400
 IGNITION_STEP_S = 0.005
 ONSET_LOOKBACK_S = 0.3
 IGNITION_MARGIN_S = 1.0
@@ -73,6 +74,11 @@ class Field:
     overlap_spin, overlap_ignition, overlap_diagonal
         Overlaps of neighbouring unit templates (see
         :func:`malinv.detection.metric_extent`).
+    basis
+        (m, r) coordinates of the unit templates (one ignition time) in an
+        orthonormal basis of their span, from ``CALIBRATION_SAMPLES`` of the samples:
+        the null field's covariance is ``basis basis^H`` (for the Monte Carlo
+        calibration of :mod:`malinv.detection`), or None.
     """
 
     projection: np.ndarray
@@ -80,6 +86,7 @@ class Field:
     overlap_spin: np.ndarray
     overlap_ignition: np.ndarray
     overlap_diagonal: np.ndarray
+    basis: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -110,6 +117,15 @@ def _free_mode(free: list[str]) -> tuple[bool, bool, bool]:
         "phase" in free,
         "offset_x" in free or "offset_y" in free,
     )
+
+
+def _low_rank(rows: np.ndarray, tolerance: float = 1e-10) -> np.ndarray:
+    """Coordinates (m, r) of unit vectors ``rows`` in an orthonormal basis of their
+    span, dropping directions that hold less than ``tolerance`` of the energy."""
+    u, s, _ = np.linalg.svd(rows, full_matrices=False)
+    energy = np.cumsum(s**2) / max(float(np.sum(s**2)), 1e-300)
+    r = int(np.searchsorted(energy, 1.0 - tolerance)) + 1
+    return u[:, :r] * s[:r]
 
 
 def spectral_spins(t: np.ndarray, z: np.ndarray, max_spin: float, count: int = 3) -> list[float]:
@@ -175,6 +191,7 @@ class _Stats:
     ignition: np.ndarray | None = None  # (m, k - 1) <z_i, z_i+1>
     diagonal: np.ndarray | None = None  # (m or m - 1, k - 1) <z_j,i, z_j+1,i+1>
     carry: object = None  # templates the next chunk's first spin needs
+    calibration: np.ndarray | None = None  # (m, n_cal) unit templates, subsampled
 
 
 class Scanner:
@@ -304,6 +321,12 @@ class Scanner:
             stats.ignition = inner(z[:, :-1], z[:, 1:])
             stats.diagonal = inner(rows[:-1, :-1], rows[1:, 1:])
             stats.carry = z[-1]
+            if z.shape[1] == 1:
+                cal = z[:, 0, subsample(z.shape[2], CALIBRATION_SAMPLES)]
+                if self.offset_free:
+                    cal = cal - cal.mean(axis=1, keepdims=True)
+                norm = np.linalg.norm(cal, axis=1, keepdims=True)
+                stats.calibration = cal / np.maximum(norm, 1e-300)
         return stats
 
     def _stats_delay(self, spins: np.ndarray, field: bool, carry) -> _Stats:
@@ -370,6 +393,8 @@ class Scanner:
             if field:
                 self._field_pieces(stats, proj, norm, previous, pieces)
                 previous = (stats.zs[-1], norm[-1])
+                if stats.calibration is not None:
+                    pieces.setdefault("calibration", []).append(stats.calibration)
             carry = stats.carry
         found = None
         if field:
@@ -378,8 +403,9 @@ class Scanner:
                 return np.concatenate(pieces[key]) if pieces[key] else np.zeros((0, 0))
 
             found = Field(
-                cat("projection"), cat("norm"), cat("spin"), cat("ignition"), cat("diagonal")
-            )
+                cat("projection"), cat("norm"), cat("spin"), cat("ignition"), cat("diagonal"),
+                _low_rank(cat("calibration")) if "calibration" in pieces else None,
+            )  # fmt: skip
         return Scan(spins, costs, cands, found)
 
     def _centred(self, inner: np.ndarray, sum_a: np.ndarray, sum_b: np.ndarray) -> np.ndarray:
@@ -452,8 +478,11 @@ class Scanner:
             normalised(st.ignition, sz[:, :-1], sz[:, 1:], norm[:, :-1], norm[:, 1:])
         )
 
-    def basins(self, scan: Scan, count: int = N_BASINS) -> list[Candidate]:
-        """The best ``count`` local minima of a profile, each refined on two finer grids."""
+    def basins(
+        self, scan: Scan, spin_range: tuple[float, float], count: int = N_BASINS
+    ) -> list[Candidate]:
+        """The best ``count`` local minima of a profile, each refined on two finer grids
+        (inside ``spin_range``)."""
         c = scan.cost
         idx = [
             i
@@ -467,7 +496,9 @@ class Scanner:
         step = float(np.min(np.diff(scan.spins))) if len(scan.spins) > 1 else self.step
         for width in (step, step / 4.0):
             offsets = np.linspace(-width, width, REFINE_POINTS)
-            trial = np.array([b.values["spin"] for b in best])[:, None] + offsets
+            trial = np.clip(
+                np.array([b.values["spin"] for b in best])[:, None] + offsets, *spin_range
+            )
             refined = self.profile(trial.ravel())
             lookup = dict(zip(refined.spins.tolist(), refined.candidates, strict=True))
             best = [

@@ -1,0 +1,111 @@
+"""Detection: does the track show a malalignment, calibrated for the spin search?"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import noisy_track
+from malinv import Track, fit, load_missile
+from malinv.fitting import cramer_rao
+from malinv.missile import Table
+from malinv.simulate import default_times
+
+INCH = 0.0254
+
+
+def test_pure_noise_is_not_detected_and_gets_an_upper_limit():
+    result = fit(noisy_track(0.0, 0.0, 5.0, seed=11))
+    det = result.detection
+    assert det.detected is False and det.p_value > 0.05
+    assert det.statistic < det.threshold
+    alpha = result.parameters["alpha"]
+    assert det.alpha_upper95 is not None and 0 < det.alpha_upper95 < 1e-3
+    assert alpha.identifiable and alpha.ci95 == (0.0, det.alpha_upper95)
+    for name in ("phase", "spin"):
+        est = result.parameters[name]
+        assert est.identifiable is False and est.stderr is None and est.ci95 is None
+    assert "NO malalignment detected" in result.report()
+    assert any("no malalignment detected" in w for w in result.warnings)
+    as_json = result.to_dict()["detection"]
+    assert as_json["detected"] is False and as_json["alpha_upper95"] == det.alpha_upper95
+
+
+def test_a_known_spin_tightens_the_limit():
+    track = noisy_track(0.0, 0.0, 5.0, seed=12)
+    wide = fit(track).detection
+    narrow = fit(track, spin_range=(4.0, 6.0)).detection
+    known = fit(track, fixed={"spin": 5.0}).detection
+    assert not (wide.detected or narrow.detected or known.detected)
+    assert known.threshold < narrow.threshold < wide.threshold
+    assert known.alpha_upper95 < narrow.alpha_upper95 < wide.alpha_upper95
+
+
+def test_a_clear_malalignment_is_detected():
+    result = fit(noisy_track(2e-3, 0.3, 5.0, seed=13))
+    det = result.detection
+    assert det.detected and det.p_value < 1e-12 and det.alpha_upper95 is None
+    assert all(result.parameters[n].identifiable for n in ("alpha", "phase", "spin"))
+    assert "malalignment DETECTED" in result.report()
+
+
+def test_no_thrust_means_no_information_on_alpha():
+    m = load_missile("report-typical")
+    silent = m.with_options(thrust_n=Table(np.array([0.0, 1.0]), np.array([0.0, 0.0]), False))
+    t = default_times()
+    e = 0.02 * INCH * np.random.default_rng(3).standard_normal((2, len(t)))
+    result = fit(Track(t, e[0], e[1], "in"), missile=silent)
+    assert result.parameters["alpha"].identifiable is False
+    assert result.parameters["alpha"].ci95 is None
+    assert result.detection.detected is False and result.detection.alpha_upper95 is None
+    assert "no information" in result.detection.method
+
+
+def test_ignition_after_the_track_means_no_information_on_alpha():
+    track = noisy_track(0.0, 0.0, 5.0, seed=14)
+    result = fit(track, fixed={"ignition_time": 5.0})
+    assert result.parameters["alpha"].identifiable is False
+    assert result.detection.threshold is None and result.detection.alpha_upper95 is None
+
+
+@pytest.mark.slow
+def test_false_detections_near_the_nominal_five_percent():
+    """200 pure-noise tracks (0.3 and 0.6 s, 250 and 500 Hz): the 5% test rejects in
+    2-9% of them (the binomial 95% range); benchmarks/study_detection.py runs 1000+."""
+    rng = np.random.default_rng(1)
+    hits = 0
+    for k in range(200):
+        t_end, rate = [(0.3, 500.0), (0.6, 250.0)][k % 2]
+        track = noisy_track(
+            0.0, 0.0, float(rng.uniform(0, 20)), seed=9000 + k, t_end=t_end, rate=rate
+        )
+        hits += fit(track).detection.detected
+    assert 4 <= hits <= 18, hits
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("spin", [0.0, 5.0, 12.0])
+def test_a_malalignment_of_five_bounds_is_usually_detected(spin):
+    """At alpha = 5 Cramér-Rao bounds, 40 tracks at each spin: at least 35 detected
+    (the study finds 95% and more over 1000)."""
+    t = default_times()
+    crb = cramer_rao(t, {"alpha": 1e-4, "phase": 0.4, "spin": spin}, 0.02 * INCH)["alpha"]
+    hits = sum(
+        fit(noisy_track(5 * crb, 0.4, spin, seed=9500 + k)).detection.detected for k in range(40)
+    )
+    assert hits >= 35, (spin, crb, hits)
+
+
+@pytest.mark.slow
+def test_the_upper_limit_covers():
+    """At alpha = 1 bound (mostly undetected), the 95% upper limit is above the truth
+    in at least 95% of the undetected tracks."""
+    t = default_times()
+    crb = cramer_rao(t, {"alpha": 1e-4, "phase": 0.4, "spin": 6.0}, 0.02 * INCH)["alpha"]
+    limits = []
+    for k in range(60):
+        det = fit(noisy_track(crb, 0.4, 6.0, seed=9700 + k)).detection
+        if not det.detected:
+            limits.append(det.alpha_upper95)
+    assert len(limits) > 40
+    assert np.mean(np.array(limits) >= crb) >= 0.95

@@ -1,0 +1,98 @@
+"""Goodness of fit: a warning whenever the model does not describe the track, and
+(almost) never on an honest one."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import noisy_track
+from malinv import Track, fit
+from malinv.simulate import default_times
+
+INCH = 0.0254
+
+
+def _noise(seed: int, n: int) -> np.ndarray:
+    return 0.02 * INCH * np.random.default_rng(seed).standard_normal((2, n))
+
+
+def _synthetic(kind: str) -> Track:
+    t = default_times()
+    e = _noise(7, len(t))
+    shapes = {
+        "constant": (0.5 * INCH + 0 * t, 0 * t),
+        "sine": (
+            0.8 * INCH * np.sin(2 * np.pi * 3.0 * t),
+            0.3 * INCH * np.cos(2 * np.pi * 3.0 * t),
+        ),
+        "random walk": tuple(np.cumsum(_noise(8, len(t)) * 5, axis=1)),
+        "drift": (0.4 * INCH * t, -0.25 * INCH * t),
+    }
+    x, y = shapes[kind]
+    return Track(t, x + e[0], y + e[1], "in")
+
+
+@pytest.mark.parametrize("kind", ["constant", "sine", "random walk", "drift"])
+def test_tracks_the_model_cannot_make_are_not_measurements(kind):
+    result = fit(_synthetic(kind))
+    assert not result.goodness.ok and not result.measurement
+    assert any("not a measurement" in w for w in result.warnings)
+    assert "NOT A MEASUREMENT" in result.report()
+    assert result.to_dict()["measurement"] is False
+
+
+@pytest.mark.parametrize(
+    ("simulated", "fitted"),
+    [
+        ({"missile": "report-typical"}, {"missile": "report-square-wave"}),
+        ({"missile": "report-square-wave"}, {"missile": "report-typical"}),
+        ({"units": "report"}, {"units": "consistent"}),
+        ({"units": "consistent"}, {"units": "report"}),
+    ],
+    ids=["typical fitted as square wave", "square wave fitted as typical",
+         "report units fitted as consistent", "consistent fitted as report units"],
+)  # fmt: skip
+def test_a_wrong_missile_or_wrong_units_is_not_a_measurement(simulated, fitted):
+    # (At high spin and small alpha a report-unit track can be indistinguishable from
+    # a consistent one with a smaller alpha: no test can or should fire there.)
+    for k, (alpha, spin) in enumerate([(2e-3, 5.3), (3e-3, 2.0)]):
+        track = noisy_track(alpha, 0.6, spin, seed=40 + k, **simulated)
+        result = fit(track, **fitted)
+        assert not result.goodness.ok, (simulated, fitted, alpha, spin, result)
+        assert not result.measurement
+
+
+def test_stated_camera_noise_far_below_the_residuals_warns():
+    track = noisy_track(2e-3, 0.6, 5.3, seed=3, noise=0.05)
+    assert fit(track, noise=0.05).goodness.ok
+    loud = fit(track, noise=0.02)
+    assert not loud.goodness.ok and loud.goodness.noise_ratio == pytest.approx(2.5, rel=0.05)
+    assert any("times the stated camera noise" in w for w in loud.warnings)
+
+
+def test_a_solution_on_a_bound_is_not_a_measurement():
+    track = noisy_track(2e-3, 0.6, 12.0, seed=4)
+    result = fit(track, spin_range=(12.03, 14.0))  # the optimum, 12, just outside
+    assert "spin" in result.goodness.on_bound and not result.measurement
+
+
+@pytest.mark.slow
+def test_honest_tracks_almost_never_warn():
+    """Below 1% of honest tracks (300 here: spins 0-20 rev/s, 0.5-5 mrad, three
+    noise levels, 0.6-3 s, 250 Hz-2 kHz) get a goodness-of-fit warning."""
+    rng = np.random.default_rng(99)
+    warned = []
+    for k in range(300):
+        alpha = float(10 ** rng.uniform(np.log10(5e-4), np.log10(5e-3)))
+        spin = float(rng.uniform(0.0, 20.0))
+        kw = {
+            "noise": float(rng.choice([0.01, 0.02, 0.05])),
+            "t_end": float(rng.choice([0.6, 1.2, 3.0])),
+            "rate": float(rng.choice([250.0, 1000.0, 2000.0])),
+        }
+        track = noisy_track(alpha, float(rng.uniform(-np.pi, np.pi)), spin, seed=7000 + k, **kw)
+        result = fit(track)
+        if not result.goodness.ok:
+            warned.append((alpha, spin, kw, result.goodness.reasons))
+    assert len(warned) <= 2, warned
