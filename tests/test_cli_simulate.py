@@ -114,3 +114,28 @@ def test_existing_output_survives_a_failed_run(tmp_path, capsys):
     out.write_text("precious")
     assert main(["simulate", "--alpha", "0.001", "--rate", "0", "-o", str(out)]) == 2
     assert out.read_text() == "precious"
+
+
+def test_a_write_that_fails_half_way_leaves_the_old_file_and_no_temporary(tmp_path):
+    """The write itself fails (a file-size limit of 4 kB, like a full disk): the
+    existing output is untouched, no temporary file is left, one line, exit 2."""
+    out = tmp_path / "keep.csv"
+    out.write_text("precious")
+
+    def limit() -> None:
+        import resource
+        import signal
+
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (4096, 4096))
+
+    proc = subprocess.run(
+        [sys.executable, "-m", "malinv.cli", "simulate", "--alpha", "0.001", "-o", str(out)],
+        capture_output=True,
+        text=True,
+        preexec_fn=limit,
+    )
+    assert proc.returncode == 2, proc.stderr
+    assert out.read_text() == "precious"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.csv"]
+    assert "cannot write" in proc.stderr and proc.stderr.count("\n") == 1

@@ -47,6 +47,20 @@ def test_ignition_time_and_offset_free():
     assert result.parameters["offset_x"].unit == "in"
 
 
+def test_report_units_fit_from_the_command_line(tmp_path, capsys):
+    """A track made in the report's arithmetic is fitted in it (--units report)."""
+    out = tmp_path / "t.csv"
+    argv = ["--alpha", "0.003", "--phase", "0.7", "--spin", "5.3", "--units", "report"]
+    assert main(["simulate", *argv, "--noise", "0.02", "--seed", "4", "-o", str(out)]) == 0
+    capsys.readouterr()
+    assert main(["fit", str(out), "--units", "report", "--json"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["units"] == "report" and printed["measurement"] is True
+    for name, value in (("alpha", 3e-3), ("phase", 0.7), ("spin", 5.3)):
+        lo, hi = printed["parameters"][name]["ci95"]
+        assert lo < value < hi, name
+
+
 def test_fixed_parameters_are_reported_as_fixed():
     track = noisy_track(2e-3, -1.0, 5.0, seed=7)
     result = fit(track, fixed={"spin": 5.0})

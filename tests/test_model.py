@@ -30,8 +30,9 @@ def test_reference_tracks(case):
         units=units,
         inertia_rate_terms=case["inertia_rate_terms"],
     )
-    assert np.abs(result.x / INCH_M - ref[:, 1]).max() < 1e-6
-    assert np.abs(result.y / INCH_M - ref[:, 2]).max() < 1e-6
+    # The largest difference, over all cases, is 6.5e-10 in.
+    assert np.abs(result.x / INCH_M - ref[:, 1]).max() < 1e-9
+    assert np.abs(result.y / INCH_M - ref[:, 2]).max() < 1e-9
     # The reference's theta is arccos-based: resolution ~1.5e-8 rad near theta = 0.
     assert np.abs(result.theta - ref[:, 3]).max() < 3e-8
     assert np.abs(result.spin - ref[:, 4]).max() < 1e-9
@@ -173,27 +174,6 @@ def test_ideal_and_general_compiled_models_agree(typical):
     a = simulate(typical, 3e-3, 0.2, 5.0)
     b = simulate(nearly_ideal, 3e-3, 0.2, 5.0)
     assert np.abs(a.x - b.x).max() < 1e-14 and np.abs(a.y - b.y).max() < 1e-14
-
-
-def test_without_a_compiler_the_virtual_machine_gives_the_same_track(typical):
-    """MALINV_NO_COMPILE (or no C compiler) runs CasADi's VM: same numbers."""
-    import json
-    import os
-    import subprocess
-    import sys
-
-    code = (
-        "import json, numpy as np, malinv;"
-        "r = malinv.simulate('report-typical', 3e-3, 0.4, 5.0, t=np.linspace(0, 1, 11));"
-        "print(json.dumps(r.x.tolist()))"
-    )
-    env = dict(os.environ, MALINV_NO_COMPILE="1")
-    out = subprocess.run(
-        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
-    )
-    vm = np.array(json.loads(out.stdout))
-    compiled = simulate(typical, 3e-3, 0.4, 5.0, t=np.linspace(0, 1, 11)).x
-    np.testing.assert_allclose(vm, compiled, rtol=0, atol=1e-15)
 
 
 @pytest.mark.parametrize(

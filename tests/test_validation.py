@@ -123,11 +123,13 @@ def test_malinv_agrees_with_exact(rows: list[dict]) -> None:
         (validation.TOP_CASE, "nutation amplitude"),
         (validation.TOP_CASE, "mean precession rate"),
     ]
-    exact = validation.exact_top()
-    assert [r["exact"] for r in rows] == [validation.exact_pendulum_period(), *astuple(exact)]
-    for row in rows:
-        assert row["rel_error"] == _rel(row["malinv"], row["exact"])
-        assert row["rel_error"] < 1e-6, row
+    # The exact column against values computed here independently (the AGM period,
+    # and the direct quadrature of the top, both above), and malinv within 2e-13 of it.
+    independent = [1.2614670669, 0.06910165626, 0.003755713785, 0.6597130789]
+    for row, value in zip(rows, independent, strict=True):
+        assert row["exact"] == pytest.approx(value, rel=1e-9), row
+        assert abs(row["malinv"] - value) / value < 1e-9, row
+        assert row["rel_error"] < 2e-13, row
 
 
 def test_measurements_are_converged_in_the_step() -> None:

@@ -92,15 +92,18 @@ def _source() -> str:
     return gen.dump() + "\n" + _driver_source()
 
 
-def _compile(target: Path, compiler: str) -> None:
-    """Compile into ``target``, atomically, unless another process already has."""
+def _compile(target: Path, compiler: str) -> bool:
+    """Compile into ``target``, atomically, unless another process already has.
+
+    Returns whether this process compiled it.
+    """
     import fcntl
 
     target.parent.mkdir(parents=True, exist_ok=True)
     with open(target.with_suffix(".lock"), "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)  # one builder; the others wait, then load
         if target.is_file():
-            return
+            return False
         with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
             c_file = Path(tmp) / "malinv_model.c"
             c_file.write_text(_source())
@@ -111,6 +114,7 @@ def _compile(target: Path, compiler: str) -> None:
                 capture_output=True,
             )
             os.replace(built, target)
+        return True
 
 
 def clean_cache(keep_current: bool = True) -> list[Path]:
@@ -141,9 +145,10 @@ class Model:
     driver: object | None
     functions: dict[str, ca.Function]
     library: Path | None
+    compiled_here: bool = False
 
 
-def _load(library: Path) -> Model:
+def _load(library: Path, compiled_here: bool = False) -> Model:
     lib = ctypes.CDLL(str(library))
     run = lib.malinv_run
     ptr, i64p = ctypes.c_void_p, ctypes.POINTER(ctypes.c_longlong)
@@ -157,7 +162,7 @@ def _load(library: Path) -> Model:
         raise OSError(f"{library}: the driver's step table does not match")
     names = [name for name, *_ in STEP_FUNCTIONS] + [name for name, _ in RHS_FUNCTIONS]
     fns = {name: ca.external(PREFIX + name, str(library)) for name in names}
-    return Model(run, fns, library)
+    return Model(run, fns, library, compiled_here)
 
 
 def _fallback(reason: str) -> Model:
@@ -176,15 +181,16 @@ def load() -> Model:
     if os.environ.get("MALINV_NO_COMPILE"):
         return Model(None, symbolic(), None)
     library = library_path()
+    compiled = False
     if not library.is_file():
         compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
         if not compiler:
             return _fallback("no C compiler found")
         try:
-            _compile(library, compiler)
+            compiled = _compile(library, compiler)
         except (OSError, subprocess.CalledProcessError) as exc:
             return _fallback(f"compiling the model failed ({exc})")
     try:
-        return _load(library)
+        return _load(library, compiled)
     except OSError as exc:
         return _fallback(f"loading the compiled model failed ({exc})")

@@ -107,7 +107,10 @@ def _units_arg(p: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (flags as in CONVENTIONS.md)."""
+    from . import __version__
+
     parser = _Parser(prog="malinv", description="Thrust malalignment from nozzle tracks.")
+    parser.add_argument("--version", action="version", version=f"malinv {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     s = sub.add_parser("simulate", help="write a simulated nozzle track CSV")
@@ -153,6 +156,10 @@ def build_parser() -> argparse.ArgumentParser:
     ls = sub.add_parser("listing", help="the report's Appendix I listing, as CSV")
     ls.add_argument("--alpha", type=_finite, required=True, help="malalignment, rad")
     ls.add_argument("--spin", type=_finite, default=0.0, help="initial spin, rev/s")
+
+    k = sub.add_parser("cache", help="the compiled-model cache: where it is, or clean it")
+    k.add_argument("action", choices=("info", "clean"), help="info: list; clean: delete")
+    k.add_argument("--all", action="store_true", help="clean: also this version's library")
 
     c = sub.add_parser("curves", help="regenerate the report's prediction curves (PNG)")
     _units_arg(c)
@@ -289,12 +296,30 @@ def _cmd_curves(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_cache(args: argparse.Namespace) -> int:
+    from . import _compiled
+
+    if args.action == "clean":
+        for path in _compiled.clean_cache(keep_current=not args.all):
+            print(f"removed {path}")
+        return 0
+    current = _compiled.library_path()
+    print(f"cache: {_compiled.cache_dir()}")
+    for path in sorted(_compiled.cache_dir().glob(_compiled.LIBRARY_GLOB)):
+        tag = " (this version)" if path == current else ""
+        print(f"  {path.name}  {path.stat().st_size // 1024} kB{tag}")
+    if not current.is_file():
+        print(f"  (this version's {current.name} is not built yet)")
+    return 0
+
+
 COMMANDS = {
     "simulate": _cmd_simulate,
     "fit": _cmd_fit,
     "validate": _cmd_validate,
     "listing": _cmd_listing,
     "curves": _cmd_curves,
+    "cache": _cmd_cache,
 }
 
 
