@@ -15,7 +15,7 @@ from malinv import simulate
 from malinv.fileio import atomic_write_text
 from malinv.simulate import default_times
 from malinv.track import format_track_csv
-from malinv.units import length_factor
+from malinv.units import INCH_M
 
 HERE = Path(__file__).parent
 
@@ -87,10 +87,9 @@ def make(example: dict) -> str:
         t=t,
         ignition_time=example["ignition_time"],
     )
-    factor = length_factor(example["unit"])
-    sigma = example["noise"] * factor
-    x = run.x + example["offset"][0] * 0.0254 + rng.normal(0, sigma, len(t))
-    y = run.y + example["offset"][1] * 0.0254 + rng.normal(0, sigma, len(t))
+    track = run.to_track(noise=example["noise"], seed=rng, length_unit=example["unit"])
+    x = track.x + example["offset"][0] * INCH_M
+    y = track.y + example["offset"][1] * INCH_M
     comments = [
         f"malinv example track: {example['note']}",
         f"truth: missile={example['missile']} alpha={example['alpha']} rad "

@@ -1,37 +1,51 @@
 """malinv: thrust malalignment from the nozzle track of a tethered, spinning missile.
 
-The public API:
+The public API (imported on first use, so that a command loads only what it needs):
 
 - :func:`load_missile`, :class:`Missile`, :func:`read_eng`: missile definitions
   (bundled: ``report-typical``, ``report-square-wave``);
-- :func:`simulate`, :class:`SimulationResult`: the forward model;
-- :func:`read_track`, :class:`Track`: nozzle tracks (CSV);
-- :func:`fit`, :class:`FitResult`, :class:`FitOptions`: estimation with uncertainty;
-- :class:`InputError`, :class:`ComputationError`: bad input (file and field or line
-  named), or no answer.
+- :func:`simulate`, :class:`SimulationResult`: the forward model
+  (``SimulationResult.to_track`` makes a synthetic track with camera noise);
+- :func:`read_track`, :class:`Track`, :func:`write_track`: nozzle tracks (CSV);
+- :func:`fit`, :class:`FitResult`, :class:`FitOptions`, :class:`Estimate`: estimation
+  with uncertainty, detection and goodness of fit;
+- :class:`InputError`, :class:`ComputationError`, :class:`MalinvWarning`: bad input
+  (file and field or line named), no answer, and malinv's own caveats.
 """
 
-from .errors import ComputationError, InputError
-from .fitting import FitOptions, fit
-from .missile import Missile, load_missile, read_eng
-from .result import Estimate, FitResult
-from .simulate import SimulationResult, simulate
-from .track import Track, read_track, write_track
+from __future__ import annotations
 
-__all__ = [
-    "ComputationError",
-    "Estimate",
-    "FitOptions",
-    "FitResult",
-    "InputError",
-    "Missile",
-    "SimulationResult",
-    "Track",
-    "fit",
-    "load_missile",
-    "read_eng",
-    "read_track",
-    "simulate",
-    "write_track",
-]
-__version__ = "0.1.0"
+from importlib import import_module
+
+__version__ = "0.2.0"
+
+_EXPORTS = {
+    "ComputationError": "errors",
+    "InputError": "errors",
+    "MalinvWarning": "errors",
+    "Estimate": "result",
+    "FitResult": "result",
+    "FitOptions": "fitting",
+    "fit": "fitting",
+    "Missile": "missile",
+    "load_missile": "missile",
+    "read_eng": "missile",
+    "SimulationResult": "simulate",
+    "simulate": "simulate",
+    "Track": "track",
+    "read_track": "track",
+    "write_track": "track",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> object:
+    if name in _EXPORTS:
+        value = getattr(import_module(f".{_EXPORTS[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'malinv' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_EXPORTS])

@@ -190,13 +190,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         inertia_rate_terms=args.inertia_rates,
     )
     factor = length_factor(args.length_unit)
-    rng = np.random.default_rng(args.seed)
-    noise = (
-        rng.normal(0.0, args.noise * factor, size=(2, len(t)))
-        if args.noise
-        else np.zeros((2, len(t)))
-    )
-    x, y = result.x + noise[0], result.y + noise[1]
+    track = result.to_track(noise=args.noise, seed=args.seed, length_unit=args.length_unit)
     comments = [
         f"malinv simulate: missile={missile.name} alpha={args.alpha!r} rad "
         f"phase={args.phase!r} rad spin={args.spin!r} rev/s "
@@ -204,7 +198,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         f"noise={args.noise!r} {args.length_unit} seed={args.seed} "
         f"inertia_rates={args.inertia_rates}",
     ]
-    write_track(args.output, t, x, y, args.length_unit, comments)
+    write_track(args.output, track.t, track.x, track.y, args.length_unit, comments)
     if args.json:
         summary = {
             "output": str(args.output),

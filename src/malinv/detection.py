@@ -36,6 +36,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._special import chi2_sf
+
 LEVEL = 0.05
 CALIBRATION_DRAWS = 2000
 CALIBRATION_SEED = 20261214
@@ -91,13 +93,11 @@ class Detection:
 
 def _ec_densities(u: float, k: int) -> tuple[float, float, float]:
     """EC densities rho_0, rho_1, rho_2 of a chi-square field with k dof at level u."""
-    from scipy.special import gammaincc
-
     if u <= 0:
         return 1.0, 0.0, 0.0
     norm = math.gamma(k / 2.0) * 2.0 ** ((k - 2) / 2.0)
     e = math.exp(-u / 2.0)
-    rho0 = float(gammaincc(k / 2.0, u / 2.0))
+    rho0 = chi2_sf(u, k)
     rho1 = u ** ((k - 1) / 2.0) * e / (math.sqrt(2.0 * math.pi) * norm)
     rho2 = u ** ((k - 2) / 2.0) * e * (u - (k - 1)) / (2.0 * math.pi * norm)
     return rho0, rho1, rho2

@@ -31,6 +31,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._special import chi2_sf
+
 WHITENESS_P = 1e-4
 MIN_CORRELATION = 0.03
 NOISE_RATIO = 1.2
@@ -104,8 +106,6 @@ def autocorrelation(r: np.ndarray, lags: int) -> np.ndarray:
 
 def ljung_box(series: tuple[np.ndarray, ...], lags: int) -> tuple[float, float, float]:
     """Pooled Ljung-Box statistic, its p-value, and the largest |autocorrelation|."""
-    from scipy.special import gammaincc
-
     q, largest = 0.0, 0.0
     for r in series:
         n = len(r)
@@ -113,7 +113,7 @@ def ljung_box(series: tuple[np.ndarray, ...], lags: int) -> tuple[float, float, 
         q += n * (n + 2) * float(np.sum(rho**2 / (n - np.arange(1, lags + 1))))
         largest = max(largest, float(np.abs(rho).max()))
     dof = lags * len(series)
-    return q, float(gammaincc(dof / 2.0, q / 2.0)), largest
+    return q, chi2_sf(q, dof), largest
 
 
 def residual_line(
@@ -149,8 +149,6 @@ def assess(
 ) -> Goodness:
     """Check the residuals (x rows then y rows, m) of a fit with ``dof`` degrees of
     freedom and residual sigma ``sigma`` (m); ``stated_noise`` is the camera's (m)."""
-    from scipy.special import gammaincc
-
     rx, ry = residual[:n_samples], residual[n_samples:]
     lags = int(min(MAX_LAGS, max(1, n_samples // 10)))
     rho1 = 0.5 * float(autocorrelation(rx, 1)[0] + autocorrelation(ry, 1)[0])
@@ -177,7 +175,7 @@ def assess(
     if stated_noise is not None and stated_noise > 0:
         ratio = sigma / stated_noise
         chi2 = dof * ratio**2
-        p_noise = float(gammaincc(dof / 2.0, chi2 / 2.0))
+        p_noise = chi2_sf(chi2, dof)
         if ratio > NOISE_RATIO and p_noise < WHITENESS_P:
             reasons.append(
                 f"the residual sigma {sigma / length_unit_m:.3g} {length_unit} is {ratio:.2f} "

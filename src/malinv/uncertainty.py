@@ -263,6 +263,6 @@ def analyse(
 
 def t_quantile(dof: int, level: float = 0.975) -> float:
     """Student-t quantile (two-sided 95% by default)."""
-    from scipy.special import stdtrit
+    from ._special import t_quantile as quantile
 
-    return float(stdtrit(dof, level))
+    return quantile(dof, level)
