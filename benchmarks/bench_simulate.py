@@ -39,7 +39,7 @@ import scipy
 import malinv
 from baseline import baseline_simulate
 from malinv.integrator import StepControl
-from malinv.simulate import Setup, default_times
+from malinv.simulation import Setup, default_times
 from malinv.units import INCH_M
 
 MISSILE = "report-typical"

@@ -3,7 +3,7 @@
 Run ``python benchmarks/crb_spin.py``. For the report's typical missile with
 alpha = 3 mrad, phase 0, fitted over 0-1.2 s at 1 kHz with white noise of 0.02 in on
 x and y, the bound ``sigma^2 (J^T J)^-1`` of the default free set (alpha, phase, spin)
-is computed from the exact Jacobian of :func:`malinv.simulate.nozzle_track` for
+is computed from the exact Jacobian of :func:`malinv.simulation.nozzle_track` for
 initial spins 0-20 rev/s, in consistent units and in the report's arithmetic
 (``Setup(missile, units="report")``). Beside it: the bound on alpha with phase and
 spin known, ``sigma / |dxy/dalpha|``, which is the track's sensitivity to alpha, and
@@ -34,7 +34,7 @@ import numpy as np
 
 from malinv import Track, fit
 from malinv.missile import load_missile
-from malinv.simulate import Setup, default_times, nozzle_track, simulate
+from malinv.simulation import Setup, default_times, nozzle_track, simulate
 from malinv.units import INCH_M
 
 SEED = 20240612

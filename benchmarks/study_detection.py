@@ -37,6 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
+from docblock import replace_block
+
 HERE = Path(__file__).parent
 DOC = HERE.parent / "docs" / "detection.md"
 RESULT = HERE / "results" / "study_detection.json"
@@ -79,7 +81,7 @@ def cases(scale: float) -> list[Case]:
 
 def _alpha_for(case: Case) -> float:
     from malinv.fitting import cramer_rao
-    from malinv.simulate import default_times
+    from malinv.simulation import default_times
 
     if case.bounds == 0:
         return 0.0
@@ -92,7 +94,7 @@ def run_one(args: tuple[int, int, Case, float]) -> tuple[bool, float | None]:
     """Fit one track; return (detected, upper limit in rad or None)."""
     case_index, track_index, case, alpha = args
     import malinv
-    from malinv.simulate import default_times
+    from malinv.simulation import default_times
 
     rng = np.random.default_rng([SEED, case_index, track_index])
     phase = float(rng.uniform(-np.pi, np.pi))
@@ -156,14 +158,6 @@ def summarise(results: dict[int, list[tuple[bool, float | None]]], all_cases, al
     return rows
 
 
-def write_doc(text: str) -> None:
-    begin, end = "<!-- begin: study_detection -->", "<!-- end: study_detection -->"
-    doc = DOC.read_text()
-    head, _, rest = doc.partition(begin)
-    _, _, tail = rest.partition(end)
-    DOC.write_text(f"{head}{begin}\n{text}\n{end}{tail}")
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scale", type=float, default=1.0, help="fraction of the tracks")
@@ -193,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
         json.dumps({"cases": [asdict(c) for c in all_cases], "rows": rows}, indent=1) + "\n"
     )
     if not args.no_doc:
-        write_doc(text)
+        replace_block(DOC, "study_detection", text)
     return 0
 
 

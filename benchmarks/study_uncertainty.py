@@ -9,7 +9,7 @@ track])``, so the output does not depend on how the work is scheduled.
 For each free parameter the study reports
 
 - the empirical standard deviation of the estimates and the Cramér-Rao bound at the
-  truth, from the exact Jacobian of :func:`malinv.simulate.nozzle_track` (offset
+  truth, from the exact Jacobian of :func:`malinv.simulation.nozzle_track` (offset
   columns are ones): ``(J^T Sigma^-1 J)^-1``, which is ``sigma^2 (J^T J)^-1`` for
   white noise;
 - the mean reported standard error (plain and Newey-West) over the empirical one;
@@ -45,7 +45,7 @@ from malinv import Track, fit
 from malinv.missile import load_missile
 from malinv.model import SENS_NAMES
 from malinv.parameters import PARAMETERS
-from malinv.simulate import Setup, default_times, nozzle_track
+from malinv.simulation import Setup, default_times, nozzle_track
 from malinv.units import INCH_M
 
 SEED = 20240611

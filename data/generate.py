@@ -13,7 +13,7 @@ import numpy as np
 
 from malinv import simulate
 from malinv.fileio import atomic_write_text
-from malinv.simulate import default_times
+from malinv.simulation import default_times
 from malinv.track import format_track_csv
 from malinv.units import INCH_M
 

@@ -44,7 +44,7 @@ def noisy_track(
 ):
     """A simulated track with seeded white noise (in), through the public API."""
     from malinv import simulate
-    from malinv.simulate import default_times
+    from malinv.simulation import default_times
 
     run = simulate(
         missile, alpha, phase, spin, t=default_times(t_end, rate),

@@ -9,7 +9,7 @@ from conftest import noisy_track
 from malinv import Track, fit, load_missile
 from malinv.fitting import cramer_rao
 from malinv.missile import Table
-from malinv.simulate import default_times
+from malinv.simulation import default_times
 
 INCH = 0.0254
 

@@ -11,7 +11,7 @@ import pytest
 from conftest import load_reference, reference_cases
 from malinv import load_missile, simulate
 from malinv.integrator import StepControl
-from malinv.simulate import Setup, nozzle_track
+from malinv.simulation import Setup, nozzle_track
 from malinv.units import INCH_M
 
 

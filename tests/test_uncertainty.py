@@ -11,7 +11,7 @@ import pytest
 from conftest import noisy_track
 from malinv import Track, fit
 from malinv.fitting import cramer_rao
-from malinv.simulate import default_times
+from malinv.simulation import default_times
 
 INCH = 0.0254
 

@@ -48,6 +48,11 @@ _FLAGS = ("-O1", "-fPIC", "-shared")
 LIBRARY_GLOB = "malinv_model_*.so"
 
 
+def variant_of(name: str) -> str | None:
+    """The sensitivity variant (``"sens5"``, ``"sens2"``) of a step function, or None."""
+    return next(v for n, _, v in STEP_FUNCTIONS if n == name)
+
+
 def cache_dir() -> Path:
     """Directory holding compiled model libraries."""
     env = os.environ.get("MALINV_CACHE_DIR")

@@ -171,7 +171,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     import numpy as np
 
     from .missile import load_missile
-    from .simulate import default_times, simulate
+    from .simulation import default_times, simulate
     from .track import write_track
     from .units import length_factor
 

@@ -25,7 +25,7 @@ from matplotlib.figure import Figure
 
 from .errors import InputError
 from .fileio import atomic_write
-from .simulate import UNIT_SYSTEMS, simulate
+from .simulation import UNIT_SYSTEMS, simulate
 from .units import INCH_M
 
 T_END_S = 1.0

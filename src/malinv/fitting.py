@@ -44,7 +44,7 @@ from .parameters import (
     expand_names,
 )
 from .result import FitResult, Solve, build_result
-from .simulate import Setup, nozzle_track
+from .simulation import Setup, nozzle_track
 from .track import Track, read_track
 from .uncertainty import analyse, information_inverse, noise_from_differences
 

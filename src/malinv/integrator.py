@@ -82,13 +82,19 @@ def make_panels(
     knots_s: np.ndarray,
     coeffs: np.ndarray,
     h_max_s: float,
+    start_moves: bool = False,
 ) -> Panels:
-    """Panels covering ``[t0_s, t_end_s]``: split at every knot, at most ``h_max_s``."""
+    """Panels covering ``[t0_s, t_end_s]``: split at every knot, at most ``h_max_s``.
+
+    With ``start_moves`` the start is the ignition itself (``t0_s`` must equal it) and
+    moves with it, like the knots.
+    """
     knot_t = knots_s + ignition_time_s
     inside = (knot_t > t0_s) & (knot_t < t_end_s)
     # Fixed points (u, v) at time u + v * t_ign: the start, the knots, the end.
-    u = np.concatenate([[t0_s], knots_s[inside], [t_end_s]])
-    v = np.concatenate([[0.0], np.ones(int(inside.sum())), [0.0]])
+    first = (0.0, 1.0) if start_moves else (t0_s, 0.0)
+    u = np.concatenate([[first[0]], knots_s[inside], [t_end_s]])
+    v = np.concatenate([[first[1]], np.ones(int(inside.sum())), [0.0]])
     if t_end_s <= t0_s:
         empty = np.zeros((0, N_DATA))
         return Panels(empty, np.zeros(0), np.zeros(0))

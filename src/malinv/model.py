@@ -174,7 +174,7 @@ def rk_step(x: ca.SX, p: ca.SX, c: ca.SX, d: ca.SX) -> tuple[ca.SX, ca.SX]:
     Returns the state at the end of the step and the 7 x 7 coefficients ``F`` of the
     7th-order continuous extension: with ``s`` the fraction of the step,
     ``x(s) = x + F0 s + (1-s)(F1 s + s (F2 (1-s) + ...))`` evaluated as in
-    :func:`malinv.simulate.interpolate`.
+    :func:`malinv.integrator.dense_value`.
     """
     t_ign = p[2]
     tau0 = d[0] + (d[1] - 1) * t_ign

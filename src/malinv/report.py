@@ -56,8 +56,8 @@ def fit_report(result, correlation_threshold: float = 0.5) -> str:
         f"  {verdict(r)}",
         f"  {r.n_samples} samples, t = {r.t[0]:.4g} to {r.t[-1]:.4g} s, "
         f"{r.n_dropouts} dropout{'s' if r.n_dropouts != 1 else ''} skipped",
-        f"  {'converged' if r.converged else 'NOT CONVERGED'} ({r.n_starts} local fits, "
-        f"{r.n_evaluations} model evaluations, {r.seconds:.2f} s); rms residual "
+        f"  {'converged' if r.converged else 'NOT CONVERGED'} ({r.n_starts} local "
+        f"fit{'s' if r.n_starts != 1 else ''}, {r.n_evaluations} model evaluations); rms residual "
         f"{_fmt(r.rms_residual, 4)} {r.length_unit}; noise sigma {_fmt(r.noise_sigma, 4)} "
         f"{r.length_unit}",
         f"  chi-square {_fmt(r.chisqr, 5)} {r.chisqr_unit}, reduced {_fmt(r.redchi, 5)} "

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .integrator import StepControl
-from .simulate import TWO_PI, Setup, nozzle_tracks
+from .simulation import TWO_PI, Setup, nozzle_tracks
 
 SCAN_CONTROL = StepControl(h_max_s=0.05, max_turn_rad=1.5)
 BASE_ALPHA_RAD = 1e-3

@@ -1,7 +1,7 @@
 """The report's Appendix II checks: malinv's forward model against exact solutions.
 
 Two cases, each a body of its own (constant inertia, zero thrust) built in SI from the
-report's slug-ft^2, lb and ft, run through :func:`malinv.simulate.run`:
+report's slug-ft^2, lb and ft, run through :func:`malinv.simulation.run`:
 
 - Test 1, simple pendulum: W = 32.1 lb at 1 ft below the pivot, I' = 1.0 slug-ft^2,
   I = 0.0001 slug-ft^2, released from rest 80 deg from hanging (g = 32.1 ft/s^2). Exact
@@ -33,7 +33,7 @@ from . import units
 from .errors import ComputationError
 from .integrator import StepControl
 from .missile import Missile, Table
-from .simulate import Setup, nutation, run
+from .simulation import Setup, nutation, run
 
 SLUG_FT2_KG_M2 = units.SLUG_KG * units.FOOT_M**2
 RPM_RAD_S = 2.0 * math.pi / 60.0

@@ -268,6 +268,41 @@ def simulate(
     )
 
 
+def _spin_forward(
+    z: np.ndarray, dt: np.ndarray, n_dir: int, ign_col: int, moves_with_ignition: bool
+) -> np.ndarray:
+    """A body spinning about the vertical, and nothing else, ``dt`` later (s).
+
+    ``z`` (7 (1 + k),) is the state and its sensitivities (column-major); returns
+    (len(dt), 7 (1 + k)). On an ideal stand before ignition this is the exact motion:
+    the quaternion turns about z by ``omega dt / 2``. With ``moves_with_ignition`` the
+    end time is the ignition time, so d(dt)/d(ignition time) = 1.
+    """
+    n_x = model.N_STATE
+    dt = np.atleast_1d(np.asarray(dt, float))
+    phi0 = math.atan2(z[3], z[0])
+    omega = z[6]
+    phi = phi0 + 0.5 * omega * dt
+    out = np.tile(z, (len(dt), 1))
+    out[:, 0], out[:, 3] = np.cos(phi), np.sin(phi)
+    if n_dir:
+        sens = z[n_x:].reshape(n_dir, n_x)  # direction-major rows of S^T
+        d_phi0 = -math.sin(phi0) * sens[:, 0] + math.cos(phi0) * sens[:, 3]
+        d_phi = d_phi0[None, :] + 0.5 * dt[:, None] * sens[None, :, 6]
+        if moves_with_ignition and ign_col >= 0:
+            d_phi[:, ign_col] += 0.5 * omega
+        block = np.tile(sens, (len(dt), 1, 1))  # (k_t, n_dir, 7)
+        block[:, :, 0] = -np.sin(phi)[:, None] * d_phi
+        block[:, :, 3] = np.cos(phi)[:, None] * d_phi
+        out[:, n_x:] = block.reshape(len(dt), -1)
+    return out
+
+
+def _pure_spin(z: np.ndarray) -> bool:
+    """Whether the state hangs straight with only its spin (q_x = q_y = w_x = w_y = 0)."""
+    return bool(z[1] == 0.0 and z[2] == 0.0 and z[4] == 0.0 and z[5] == 0.0)
+
+
 def _sets(
     setup: Setup,
     variant: str,
@@ -282,26 +317,46 @@ def _sets(
     """Run several parameter sets from ``t0_s`` over the shared sample times ``t_s``.
 
     ``z0`` (m, nz) and ``p`` (m, 4) hold each set's initial augmented state and
-    parameters. Samples at or before ``t0_s`` get the initial state. Returns the
-    driver's rows per set, (m, n, width), and each set's state at ``t_end_s``
+    parameters. Samples at or before the start get the initial state. On an ideal
+    stand a set that only spins until a later ignition starts its integration at the
+    ignition, from the exact spinning state (no steps through a long wait). Returns
+    the driver's rows per set, (m, n, width), and each set's state at ``t_end_s``
     (default: the last sample).
     """
     knots, coeffs = setup.segments()
+    nozzle = setup.missile.nozzle_z_m
     t_end = float(t_s[-1]) if t_end_s is None else float(t_end_s)
-    unique, inverse = np.unique(p[:, 2], return_inverse=True)
-    located = []
-    for t_ign in unique:
-        panels = integrator.make_panels(t0_s, t_end, float(t_ign), knots, coeffs, control.h_max_s)
-        index, frac, dfrac = integrator.locate(panels, t_s, t0_s)
-        counts = np.bincount(index[index >= 0], minlength=len(panels.start_s))
-        located.append((panels, index >= 0, frac[index >= 0], dfrac[index >= 0], counts))
-    parts = [located[k] for k in inverse]
+    n_dir = z0.shape[1] // model.N_STATE - 1
+    directions = model.SENS_VARIANTS[_compiled.variant_of(variant)] if n_dir else ()
+    ign_col = directions.index("ignition_time") if "ignition_time" in directions else -1
+    ideal = setup.ideal
+    skip = np.array(
+        [ideal and p[i, 2] > t0_s and p[i, 2] < t_end and _pure_spin(z0[i]) for i in range(len(z0))]
+    )
+    keys = np.round(p[:, 2], 15) + np.where(skip, 0.0, np.inf)
+    groups: dict[float, tuple] = {}
+    starts = np.array(z0, float, copy=True)
+    for i in range(len(z0)):
+        if skip[i]:
+            starts[i] = _spin_forward(z0[i], p[i, 2] - t0_s, n_dir, ign_col, True)[0]
+        key = float(keys[i])
+        if key not in groups:
+            t_ign = float(p[i, 2])
+            begin = t_ign if skip[i] else t0_s
+            panels = integrator.make_panels(
+                begin, t_end, t_ign, knots, coeffs, control.h_max_s, start_moves=bool(skip[i])
+            )
+            index, frac, dfrac = integrator.locate(panels, t_s, begin)
+            later = index >= 0
+            counts = np.bincount(index[later], minlength=len(panels.start_s))
+            groups[key] = (panels, later, frac[later], dfrac[later], counts)
+    parts = [groups[float(k)] for k in keys]
     panel_offset = np.concatenate([[0], np.cumsum([len(q[0].start_s) for q in parts])])
     sample_offset = np.concatenate([[0], np.cumsum(np.concatenate([q[4] for q in parts]))])
     consts = np.tile(setup.constants(), (len(z0), 1))
     out, z_end = integrator.execute(
         variant,
-        z0,
+        starts,
         p,
         consts,
         panel_offset,
@@ -310,20 +365,30 @@ def _sets(
         np.concatenate([q[2] for q in parts]),
         np.concatenate([q[3] for q in parts]),
         mode,
-        setup.missile.nozzle_z_m,
+        nozzle,
         control,
     )
-    n_dir = z0.shape[1] // model.N_STATE - 1
-    x0 = z0[:, : model.N_STATE]
-    s0 = z0[:, model.N_STATE :].reshape(len(z0), n_dir, model.N_STATE).transpose(0, 2, 1)
-    rest = integrator._sample_output(x0, s0 if n_dir else None, mode, setup.missile.nozzle_z_m)
-    rows = np.repeat(rest[:, None, :], len(t_s), axis=1)
+    if len(z0) == 1 and parts[0][1].all():
+        return out[None], z_end
+    rows = np.empty((len(z0), len(t_s), out.shape[1]))
     done = 0
     for i, part in enumerate(parts):
         later = part[1]
         k = int(later.sum())
         rows[i, later] = out[done : done + k]
         done += k
+        early = ~later
+        if early.any():
+            if skip[i]:
+                zs = _spin_forward(z0[i], t_s[early] - t0_s, n_dir, ign_col, False)
+            else:
+                zs = np.repeat(z0[i][None], int(early.sum()), axis=0)
+            x = zs[:, : model.N_STATE]
+            sens = None
+            if n_dir:
+                sens = zs[:, model.N_STATE :].reshape(len(zs), n_dir, model.N_STATE)
+                sens = sens.transpose(0, 2, 1)
+            rows[i, early] = integrator._sample_output(x, sens, mode, nozzle)
     return rows, z_end
 
 
