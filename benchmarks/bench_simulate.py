@@ -38,6 +38,7 @@ import scipy
 
 import malinv
 from baseline import baseline_simulate
+from docblock import replace_block
 from malinv.integrator import StepControl
 from malinv.simulation import Setup, default_times
 from malinv.units import INCH_M
@@ -160,17 +161,19 @@ def verdict(ok: bool) -> str:
 
 
 def main() -> int:
-    """Run the benchmark and print its tables."""
+    """Run the benchmark, print its tables and write them into docs/benchmarks.md."""
+    lines: list[str] = []
+    say = lines.append
     missile = malinv.load_missile(MISSILE)
     setup = Setup(missile)
     t = default_times()
-    print("# Forward-model benchmark")
-    print(
+    say("# Forward-model benchmark")
+    say(
         f"missile {MISSILE}, {t[0]:g}-{t[-1]:g} s at 1 kHz ({t.size} samples); "
         f"{os.cpu_count()} CPUs, {platform.machine()}, Python {platform.python_version()}, "
         f"numpy {np.__version__}, scipy {scipy.__version__}, casadi {casadi.__version__}"
     )
-    print(
+    say(
         f"baseline: numpy rhs + solve_ivp DOP853, rtol {BASELINE_RTOL:g}, atol "
         f"{BASELINE_ATOL:g}, best of {BASELINE_REPEATS}; malinv.simulate warm, best of "
         f"{MALINV_REPEATS}; errors: max nozzle distance to the reference (split DOP853, "
@@ -180,46 +183,50 @@ def main() -> int:
     cold_start = time.perf_counter()
     malinv.simulate(missile, alpha0, phase0, spin0, t=t)
     cold_ms = 1e3 * (time.perf_counter() - cold_start)
-    print(
+    say(
         "first malinv.simulate in this process (loads the compiled model, or compiles it on a "
         f"cold cache): {cold_ms:.1f} ms"
     )
-    print()
+    say("")
 
-    print(
+    say(
         "| case | malinv [ms] | baseline [ms] | ratio | malinv err [in] | baseline err [in] "
         "| malinv h_max=2.5e-4 err [in] | speed >= 100x | accuracy >= baseline |"
     )
-    print("|---|---:|---:|---:|---:|---:|---:|---|---|")
+    say("|---|---:|---:|---:|---:|---:|---:|---|---|")
     results = []
     for label, alpha, phase, spin in CASES:
         res = bench_case(setup, t, alpha, phase, spin)
         results.append((label, res))
         ratio = res.baseline_s / res.malinv_s
-        print(
+        say(
             f"| {label} | {1e3 * res.malinv_s:.2f} | {1e3 * res.baseline_s:.1f} | {ratio:.0f} "
             f"| {res.malinv_err_in:.1e} | {res.baseline_err_in:.1e} | {res.fine_err_in:.1e} "
             f"| {verdict(ratio >= SPEEDUP_TARGET)} "
             f"| {verdict(res.malinv_err_in <= res.baseline_err_in)} |"
         )
-    print()
+    say("")
 
-    print("Same equations (malinv against the tight baseline reference):")
+    say("Same equations (malinv against the tight baseline reference):")
     for label, res in results:
         ok = max(res.malinv_err_in, res.fine_err_in) < SAME_MODEL_TOL_IN
-        print(
+        say(
             f"- {label}: max |malinv - reference| {res.malinv_err_in:.1e} in "
             f"(h_max=2.5e-4: {res.fine_err_in:.1e} in), largest excursion "
             f"{res.excursion_in:.3f} in: {verdict(ok)} (< {SAME_MODEL_TOL_IN:g} in)"
         )
-    print()
+    say("")
 
     first, cli = time_cli(CLI_REPEATS)
-    print(
+    say(
         f"Command line `malinv simulate --alpha 0.003 --spin 5 -o OUT.csv` (subprocess wall "
         f"time, warm cache): median {cli:.2f} s of {CLI_REPEATS} (first run {first:.2f} s): "
         f"{verdict(cli < CLI_TARGET_S)} (< {CLI_TARGET_S:g} s)"
     )
+    text = "\n".join(lines)
+    print(text)
+    if "--no-doc" not in sys.argv[1:]:
+        replace_block(Path(__file__).parents[1] / "docs" / "benchmarks.md", "bench_simulate", text)
     return 0
 
 

@@ -25,8 +25,8 @@ def test_header_units_comments_bom_crlf_and_extra_columns(tmp_path):
     np.testing.assert_allclose(track.t[:3], [0.0, 0.01, 0.02])
     np.testing.assert_allclose(track.x[:3], [0.0, 0.001, 0.002])
     np.testing.assert_allclose(track.y[1], -0.002)
-    values, unit = track.columns["thrust"]
-    assert unit == "lbf" and values[2] == 200.0
+    thrust = track.channels["thrust"]
+    assert thrust.unit == "lbf" and thrust.values[2] == pytest.approx(200.0 * 4.4482216152605)
 
 
 def test_defaults_are_seconds_and_inches():
@@ -59,13 +59,28 @@ def test_round_trip_through_the_writer(tmp_path):
         ("", "no header"),
         ("0.0,1,2\n" + _rows(), "no header"),
         ("t,x\n" + _rows(fmt="{t},{x}"), "lacks column(s) y"),
-        ("t,x,y\n" + _rows() + "\n0.5,abc,1", "line 27: x = 'abc' is not a number"),
-        ("t,x,y\nnan,1,2\n" + _rows(), "line 2: t is nan"),
-        ("t,x,y\ninf,1,2\n" + _rows(), "line 2: t is inf"),
+        ("t,x,y\n" + _rows() + "\n0.5,abc,1", "line 27, column x: x = 'abc' is not a number"),
+        ("t,x,y\nnan,1,2\n" + _rows(), "line 2: t = nan is out of range"),
+        ("t,x,y\ninf,1,2\n" + _rows(), "line 2: t = 'inf' is not a number"),
         ("t,x,y\n" + _rows() + "\n0.1,1,1", "does not increase"),
         ("t,x,y\n" + _rows(10), "only 10 valid samples"),
         ("t [s],x [furlong],y [furlong]\n" + _rows(), "unknown unit [furlong]"),
         ("t [h],x,y\n" + _rows(), "unknown unit [h]"),
+        ("t,x,y\n" + _rows() + "\n0.5,1_0,1", "x = '1_0' is not a number"),
+        ("t,x,y,X\n" + _rows(fmt="{t},{x},{y},{x}"), "column 'x' appears twice (cells 2 and 4)"),
+        ("t,x,y\n" + _rows() + "\n0.5,1,1,7", "line 27: 4 cells where the header has 3"),
+        ("t;x;y\n" + _rows(fmt="{t};{x};{y}"), "separated by ';'"),
+        ("t\tx\ty\n" + _rows(fmt="{t}\t{x}\t{y}"), "separated by tabs"),
+        ("t,x,y\n" + _rows() + "\n0.5,1e300,1", "x = 1e300 is out of range"),
+        ("t,x,y\n" + _rows() + "\n1e300,1,1", "t = 1e300 is out of range"),
+        ("t,x,y\n" + _rows() + "\n0.5," + "1" * 200_000 + ",1", "line 27"),
+        ("t, x [in,y\n" + _rows(), "is not NAME or NAME [UNIT]"),
+        ("t,x,y,thrust\n" + _rows(fmt="{t},{x},{y},5"), "column thrust needs a unit"),
+        (
+            "t,x,y,thrust [kgm]\n" + _rows(fmt="{t},{x},{y},5"),
+            "unknown unit [kgm] for column thrust",
+        ),
+        ("t,x,y,spin [rpm]\n" + _rows(fmt="{t},{x},{y},fast"), "column spin: spin = 'fast'"),
     ],
 )
 def test_bad_tracks_name_file_line_and_problem(text, needle):
@@ -96,3 +111,45 @@ def test_text_columns_are_allowed_and_units_case_insensitive():
     )
     track = parse_track(text)
     assert track.length_unit == "in" and np.isnan(track.columns["camera"][0][0])
+
+
+def test_a_log_keeps_its_channels_metadata_and_dropouts():
+    lines = ["# missile: report-typical", "# serial: SN-0042", "# ignition_time: 0.05",
+             "# note without a key", "# Operator: J. Doe",
+             "t [ms],x [in],y [in],thrust [kN],spin [rpm]"]  # fmt: skip
+    for i in range(30):
+        thrust = "" if i == 3 else f"{0.5 * i}"
+        x = "" if i == 7 else f"{0.01 * i}"
+        lines.append(f"{i},{x},{-0.01 * i},{thrust},{300 + i}")
+    track = parse_track("\n".join(lines), "log.csv")
+    assert track.metadata == {
+        "missile": "report-typical", "serial": "SN-0042", "ignition_time": "0.05",
+        "operator": "J. Doe",
+    }  # fmt: skip
+    assert len(track) == 29 and track.n_dropouts == 1
+    thrust, spin = track.channels["thrust"], track.channels["spin"]
+    assert len(thrust.t) == 29 and thrust.n_dropouts == 1 and 0.003 not in thrust.t
+    assert 0.007 in thrust.t  # a position dropout is not a thrust dropout
+    assert thrust.values[1] == pytest.approx(500.0)  # 0.5 kN in N
+    assert spin.values[0] == pytest.approx(5.0) and spin.unit == "rpm"  # 300 rpm in rev/s
+
+
+def test_header_parsing_is_linear():
+    """A header cell of many spaces and an unmatched '[' used to take seconds."""
+    import time
+
+    text = "t,x," + " " * 20000 + "[y\n" + _rows()
+    begin = time.perf_counter()
+    with pytest.raises(InputError, match="is not NAME or NAME"):
+        parse_track(text, "slow.csv")
+    assert time.perf_counter() - begin < 0.05
+
+
+def test_utf16_and_devices_are_refused_with_a_hint(tmp_path, capsys):
+    path = tmp_path / "wide.csv"
+    path.write_bytes(("t,x,y\n" + _rows()).encode("utf-16"))
+    with pytest.raises(InputError, match="looks like UTF-16: save it as UTF-8"):
+        read_track(path)
+    assert main(["fit", "/dev/zero"]) == 2
+    err = capsys.readouterr().err
+    assert "/dev/zero: is not a regular file" in err and err.count("\n") == 1

@@ -114,7 +114,7 @@ def threshold(k: int, length: float, area: float = 0.0, level: float = LEVEL) ->
     lo, hi = 0.0, 50.0
     while p_value(hi, k, length, area) > level:
         hi *= 2.0
-    for _ in range(100):
+    while hi - lo > 1e-9 * hi:
         mid = 0.5 * (lo + hi)
         if p_value(mid, k, length, area) > level:
             lo = mid

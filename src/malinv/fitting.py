@@ -6,10 +6,11 @@ The pipeline (``docs/fitting.md`` tells it with pictures):
    around zero and around the lines of the track's spectrum, on the burn window.
 2. **Local fits**: Levenberg-Marquardt with the exact Jacobian (:mod:`malinv.lsq`)
    on the full track from the best basins of that scan.
-3. **Trust, or search everywhere.** When the best fit does not describe the track
-   (:mod:`malinv.goodness`) or its signal is not strong enough to rule out a better
-   basin elsewhere (likelihood ratio below ``LR_TRUST``), the exhaustive path scans
-   the whole spin range on the full track, and its basins are fitted too.
+3. **Trust, or search further.** When the best fit does not describe the track
+   (:mod:`malinv.goodness`), or could be in a wrong basin of the spin without it
+   showing (see :meth:`_Search.trusted`), the fast path tries the other spectral
+   lines, and then the exhaustive path scans the whole spin range on the full
+   track; the basins found are fitted too.
 4. **Detection** (:mod:`malinv.detection`): the likelihood ratio against alpha = 0,
    calibrated for the search's look-elsewhere effect; an upper limit when there is
    no detection.
@@ -49,8 +50,8 @@ from .track import Track, read_track
 from .uncertainty import analyse, information_inverse, noise_from_differences
 
 LOSSES = lsq.LOSSES
-LR_TRUST = 10000.0
 TRUST_LINE_P = 0.01
+WOBBLE_TRUST = 200.0
 N_LOCAL = 3
 COARSE_CONTROL = StepControl(h_max_s=0.02, max_turn_rad=0.6)  # about 1e-7 of the track
 COARSE_TOLERANCES = {"xtol": 1e-6, "ftol": 1e-7, "max_iterations": 40}
@@ -284,6 +285,10 @@ class _Search:
         )
         self.field: search.Field | None = None
         self.field_spins: np.ndarray | None = None
+        self._scanner: search.Scanner | None = None
+        self._centres: list[float] = []
+        self.stated_noise: float | None = None
+        self.length_m, self.length_unit = 1.0, "m"
 
     def scanner(self, index: np.ndarray, grid_cap: int) -> search.Scanner:
         p = self.problem
@@ -327,15 +332,60 @@ class _Search:
         if sol is not None:
             self.solutions.append(sol)
 
-    def fast(self) -> None:
-        scanner = self.scanner(self.fast_index, search.FAST_GRID)
-        if "spin" in self.problem.free:
-            start = float(self.ignitions.min())
-            window = (start, start + self.burn + 0.25 + float(np.ptp(self.ignitions)))
-            spins = scanner.fast_spins(self.spin_range, MAX_SPIN_REV_S, window)
-            self.local_fits(scanner.basins(scanner.profile(spins), self.spin_range))
-        else:
-            self.exhaustive()
+    def burn_window(self) -> tuple[float, float]:
+        """The track's time span where the thrust can act (s)."""
+        start = float(self.ignitions.min())
+        return (start, start + self.burn + 0.25 + float(np.ptp(self.ignitions)))
+
+    def fast(self, stage: int) -> bool:
+        """The fast path's stage 0 (zero and the strongest spectral line) or 1 (the
+        other lines); False when there is nothing left to try."""
+        if "spin" not in self.problem.free:
+            if stage == 0:
+                self.exhaustive()
+            return False
+        if self._scanner is None:
+            self._scanner = self.scanner(self.fast_index, search.FAST_GRID)
+            self._centres = self._scanner.centres(MAX_SPIN_REV_S, self.burn_window())
+        centres = self._centres[:2] if stage == 0 else self._centres[2:]
+        spins = self._scanner.window_spins(centres, self.spin_range)
+        if len(spins) == 0:
+            return False
+        scan = self._scanner.profile(spins)
+        self.local_fits(self._scanner.basins(scan, self.spin_range))
+        return True
+
+    def verdict(self, solution: lsq.Solution) -> goodness.Goodness:
+        p = self.problem
+        dof = max(2 * p.n - len(p.free), 1)
+        sigma = math.sqrt(float(solution.residual @ solution.residual) / dof)
+        return goodness.assess(
+            p.t, solution.residual, p.n, dof, sigma, self.stated_noise,
+            _on_bound(p, solution, self.lower, self.upper), self.length_m, self.length_unit,
+        )  # fmt: skip
+
+    def trusted(self, solution: lsq.Solution, verdict: goodness.Goodness) -> bool:
+        """Whether the fast path's fit can be taken for the global optimum.
+
+        A fit in the wrong basin of the spin leaves the true spiral's wobble in the
+        residual, where the periodic-residue test finds it once it holds about 50
+        noise variances. So the fit is trusted when it describes the track, its
+        residual shows no line even at the loose ``TRUST_LINE_P``, and its own wobble
+        (which a wrong basin would leave behind) holds at least ``WOBBLE_TRUST``
+        noise variances.
+        """
+        if not verdict.ok or (verdict.line_p is not None and verdict.line_p < TRUST_LINE_P):
+            return False
+        p = self.problem
+        n = p.n
+        r = solution.residual
+        model = r + p.data
+        inside = (p.t >= self.burn_window()[0]) & (p.t <= self.burn_window()[1])
+        z = model[:n][inside] + 1j * model[n:][inside]
+        rss0, _ = p.null_rss()
+        rss1 = float(r @ r)
+        snr = (rss0 - rss1) / max(rss1 / max(2 * n - len(p.free), 1), 1e-300)
+        return snr * search.wobble_fraction(p.t[inside], z) >= WOBBLE_TRUST
 
     def exhaustive(self) -> None:
         """Scan the whole spin range on the full track; keep the null field."""
@@ -554,34 +604,26 @@ def fit(
     sigma_d = noise_from_differences(np.stack([tr.x, tr.y], axis=1))
     f_scale = 2.0 * max(sigma_d, 1e-12)
     s = _Search(problem, m, sigma_d, loss, f_scale, spins)
+    s.stated_noise, s.length_m, s.length_unit = stated_noise, tr.length_factor, tr.length_unit
     if opts.exhaustive:
         s.exhaustive()
-    else:
-        s.fast()
-    sol = s.best()
-    statistic = _likelihood_ratio(problem, sol.residual)
-
-    def check(solution: lsq.Solution) -> goodness.Goodness:
-        dof = max(2 * problem.n - len(problem.free), 1)
-        sigma = math.sqrt(float(solution.residual @ solution.residual) / dof)
-        return goodness.assess(
-            problem.t, solution.residual, problem.n, dof, sigma, stated_noise,
-            _on_bound(problem, solution, s.lower, s.upper), tr.length_factor, tr.length_unit,
-        )  # fmt: skip
-
-    fit_ok = check(sol)
-    # A wrong basin leaves the true spiral's wobble in the residual: look for it with a
-    # looser test than the verdict's before trusting the fast path.
-    doubt = fit_ok.line_p is not None and fit_ok.line_p < TRUST_LINE_P
-    if (
-        s.field is None
-        and "spin" in free_names
-        and (not fit_ok.ok or doubt or statistic < LR_TRUST)
-    ):
-        s.exhaustive()
         sol = s.best()
-        statistic = _likelihood_ratio(problem, sol.residual)
-        fit_ok = check(sol)
+        fit_ok = s.verdict(sol)
+    else:
+        # The fast path in stages, then everywhere, until a fit can be trusted.
+        for stage in (0, 1):
+            tried = s.fast(stage)
+            if not s.solutions:
+                continue
+            sol = s.best()
+            fit_ok = s.verdict(sol)
+            if s.field is not None or not tried or s.trusted(sol, fit_ok):
+                break
+        if s.field is None and (not s.solutions or not s.trusted(sol, fit_ok)):
+            s.exhaustive()
+            sol = s.best()
+            fit_ok = s.verdict(sol)
+    statistic = _likelihood_ratio(problem, sol.residual)
 
     values_hat = canonical(problem.full(sol.x), "phase" in free_names)
     residual, jac = sol.residual, sol.jacobian

@@ -36,9 +36,9 @@ from .simulation import TWO_PI, Setup, nozzle_tracks
 SCAN_CONTROL = StepControl(h_max_s=0.05, max_turn_rad=1.5)
 BASE_ALPHA_RAD = 1e-3
 SPIN_STEP_BURNS = 0.1  # scan step, in units of 1 / (effective burn) rev/s
-FAST_WINDOW_REV_S = 1.5
-N_BASINS = 6
-REFINE_POINTS = 9
+FAST_WINDOW_REV_S = 1.2
+N_BASINS = 4
+REFINE_POINTS = 7
 SCAN_SAMPLES = 600
 FAST_GRID = 1024
 EXHAUSTIVE_GRID = 4096
@@ -512,22 +512,33 @@ class Scanner:
         n = max(1, math.ceil((hi - lo) / self.step))
         return np.linspace(lo, hi, n + 1)
 
-    def fast_spins(
-        self, spin_range: tuple[float, float], max_spin: float, window: tuple[float, float]
-    ) -> np.ndarray:
-        """Trial spins around zero and the lines of the spectrum of the track within
-        ``window`` (s: the burn and a little after), inside ``spin_range``."""
-        lo, hi = spin_range
+    def centres(self, max_spin: float, window: tuple[float, float]) -> list[float]:
+        """Zero and the lines of the spectrum of the track within ``window`` (s: the
+        burn and a little after), strongest first: where the fast path looks."""
         inside = (self.t >= window[0]) & (self.t <= window[1])
-        centres = [0.0, *spectral_spins(self.t[inside], self.data[inside], max_spin)]
+        return [0.0, *spectral_spins(self.t[inside], self.data[inside], max_spin)]
+
+    def window_spins(self, centres: list[float], spin_range: tuple[float, float]) -> np.ndarray:
+        """Trial spins within ``FAST_WINDOW_REV_S`` of the ``centres``, inside the range."""
+        lo, hi = spin_range
         out = []
         for c in centres:
             a, b = max(lo, c - FAST_WINDOW_REV_S), min(hi, c + FAST_WINDOW_REV_S)
             if a <= b:
                 out.append(self.spin_grid(a, b))
-        if not out:
-            out.append(self.spin_grid(lo, hi))
-        return np.unique(np.concatenate(out))
+        return np.unique(np.concatenate(out)) if out else np.zeros(0)
+
+
+def wobble_fraction(t: np.ndarray, z: np.ndarray) -> float:
+    """The share of a (model) track's energy about its mean that is wobble: what is
+    left after its drift, a degree-5 polynomial in time, is removed."""
+    if len(t) < 8:
+        return 0.0
+    basis = np.vander((t - t.mean()) / max(float(np.ptp(t)), 1e-300), 6)
+    coef, *_ = np.linalg.lstsq(basis, z, rcond=None)
+    wobble = z - basis @ coef
+    centred = z - z.mean()
+    return float(np.vdot(wobble, wobble).real / max(np.vdot(centred, centred).real, 1e-300))
 
 
 def ignition_grid(

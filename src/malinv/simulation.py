@@ -371,24 +371,19 @@ def _sets(
     if len(z0) == 1 and parts[0][1].all():
         return out[None], z_end
     rows = np.empty((len(z0), len(t_s), out.shape[1]))
-    done = 0
-    for i, part in enumerate(parts):
-        later = part[1]
-        k = int(later.sum())
-        rows[i, later] = out[done : done + k]
-        done += k
-        early = ~later
-        if early.any():
-            if skip[i]:
-                zs = _spin_forward(z0[i], t_s[early] - t0_s, n_dir, ign_col, False)
-            else:
-                zs = np.repeat(z0[i][None], int(early.sum()), axis=0)
-            x = zs[:, : model.N_STATE]
-            sens = None
-            if n_dir:
-                sens = zs[:, model.N_STATE :].reshape(len(zs), n_dir, model.N_STATE)
-                sens = sens.transpose(0, 2, 1)
-            rows[i, early] = integrator._sample_output(x, sens, mode, nozzle)
+    later = np.stack([part[1] for part in parts])
+    rows[later] = out  # row-major: set by set, sample by sample, as the driver wrote them
+    early = ~later
+    if early.any():
+        # Samples before the start: the initial state, or the exact spin up to ignition.
+        states = np.repeat(z0[:, None, :], len(t_s), axis=1)
+        for i in np.flatnonzero(skip & early.any(axis=1)):
+            states[i, early[i]] = _spin_forward(z0[i], t_s[early[i]] - t0_s, n_dir, ign_col, False)
+        zs = states[early]
+        sens = None
+        if n_dir:
+            sens = zs[:, model.N_STATE :].reshape(len(zs), n_dir, model.N_STATE).transpose(0, 2, 1)
+        rows[early] = integrator._sample_output(zs[:, : model.N_STATE], sens, mode, nozzle)
     return rows, z_end
 
 
