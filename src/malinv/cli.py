@@ -1,7 +1,10 @@
 """The ``malinv`` command line: parse, call the API, print. Nothing else lives here.
 
 Exit status: 0 success; 1 the computation could not give an answer; 2 bad input or
-usage, with one line on stderr naming the file, line or field, and the problem.
+usage, with one line on stderr naming the file, line or field, and the problem; 130
+after Ctrl-C and 143 after SIGTERM (one line, no temporary file left). Nothing but
+malinv's own lines reaches stdout and stderr: its caveats are ``malinv: warning:``
+lines, and other libraries' warnings are silenced.
 """
 
 from __future__ import annotations
@@ -9,17 +12,62 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
+import re
+import signal
 import sys
+import warnings
 from pathlib import Path
 
-from .errors import ComputationError, InputError
+from .errors import ComputationError, InputError, MalinvWarning
+
+# A negative number, in scientific notation too, is a value, not an option.
+_NEGATIVE = re.compile(r"^-(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?$")
+MAX_SAMPLES = 20_000_000
+PLOT_FORMATS = ("png", "pdf", "svg")
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors and exit status 2."""
+    """argparse with one-line errors, exit status 2, and negative numbers as values."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = _NEGATIVE
 
     def error(self, message: str) -> None:  # type: ignore[override]
         raise InputError("command line", self.prog, message)
+
+
+class Terminated(BaseException):
+    """SIGTERM, raised where the program is, so that partial outputs are removed."""
+
+
+def finite_json(value: object) -> object:
+    """``value`` with every non-finite float replaced by None (JSON has no Infinity)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: finite_json(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [finite_json(v) for v in value]
+    return value
+
+
+def dumps(value: object) -> str:
+    """JSON text of ``value``: finite numbers only, one space of indent."""
+    return json.dumps(finite_json(value), indent=1, allow_nan=False)
+
+
+def plot_format(path: str) -> str:
+    """The figure format from the file's extension, or an InputError."""
+    ext = Path(path).suffix.lower().lstrip(".")
+    if ext not in PLOT_FORMATS:
+        raise InputError(
+            path,
+            None,
+            f"the plot's extension must be one of {', '.join('.' + f for f in PLOT_FORMATS)}",
+        )
+    return ext
 
 
 def _finite(text: str) -> float:
@@ -176,6 +224,12 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     from .units import length_factor
 
     missile = load_missile(args.missile)
+    if args.t_end * args.rate > MAX_SAMPLES:
+        raise InputError(
+            "command line",
+            "--t-end/--rate",
+            f"{args.t_end:g} s at {args.rate:g} Hz is more than {MAX_SAMPLES} samples",
+        )
     t = default_times(args.t_end, args.rate)
     if len(t) < 2:
         raise InputError("command line", "--t-end/--rate", "fewer than two samples")
@@ -198,7 +252,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         f"noise={args.noise!r} {args.length_unit} seed={args.seed} "
         f"inertia_rates={args.inertia_rates}",
     ]
-    write_track(args.output, track.t, track.x, track.y, args.length_unit, comments)
+    write_track(
+        args.output, track.t, track.x, track.y, args.length_unit, comments, inputs=[args.missile]
+    )
     if args.json:
         summary = {
             "output": str(args.output),
@@ -227,12 +283,12 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             },
             "max_theta": {"value": float(result.theta.max()), "unit": "rad"},
         }
-        print(json.dumps(summary, indent=1))
+        print(dumps(summary))
     return 0
 
 
 def _cmd_fit(args: argparse.Namespace) -> int:
-    from .fileio import write_all
+    from .fileio import check_targets, write_all
     from .fitting import fit
     from .plots import fit_figure_writer
 
@@ -255,13 +311,15 @@ def _cmd_fit(args: argparse.Namespace) -> int:
         noise=args.noise,
         spin_range=spin_range,
     )
-    text = json.dumps(result.to_dict(), indent=1)
-    writers = {}
-    if args.output:
-        writers[Path(args.output)] = lambda tmp: tmp.write_text(text + "\n", encoding="utf-8")
-    if args.plot:
-        writers[Path(args.plot)] = fit_figure_writer(result)
-    write_all(writers)  # all outputs or none
+    text = dumps(result.to_dict())
+    inputs = [args.track, args.missile]
+    writers = []
+    if args.output is not None:
+        writers.append((args.output, lambda tmp: tmp.write_text(text + "\n", encoding="utf-8")))
+    if args.plot is not None:
+        check_targets([t for t, _ in writers] + [args.plot], inputs)
+        writers.append((args.plot, fit_figure_writer(result, plot_format(args.plot))))
+    write_all(writers, inputs)  # all outputs or none, never over an input
     print(text if args.json else result.report())
     return 0
 
@@ -270,7 +328,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     from .validation import format_table, validate
 
     rows = validate()
-    print(json.dumps(rows, indent=1) if args.json else format_table(rows))
+    print(dumps(rows) if args.json else format_table(rows))
     return 0
 
 
@@ -317,11 +375,29 @@ COMMANDS = {
 }
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """malinv's own caveats as one line each; every other library's warning dropped."""
+    if issubclass(category, MalinvWarning):
+        print(f"malinv: warning: {message}", file=sys.stderr)
+
+
+def _terminate(signum, frame) -> None:
+    raise Terminated
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``malinv`` console script."""
+    previous = signal.getsignal(signal.SIGTERM)
     try:
-        args = build_parser().parse_args(argv)
-        return COMMANDS[args.command](args)
+        signal.signal(signal.SIGTERM, _terminate)
+    except ValueError:  # not the main thread: leave SIGTERM alone
+        previous = None
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("always")
+            warnings.showwarning = _show_warning
+            args = build_parser().parse_args(argv)
+            return COMMANDS[args.command](args)
     except InputError as exc:
         print(f"malinv: error: {exc}", file=sys.stderr)
         return 2
@@ -329,10 +405,24 @@ def main(argv: list[str] | None = None) -> int:
         print(f"malinv: cannot compute: {exc}", file=sys.stderr)
         return 1
     except BrokenPipeError:
+        # The reader went away (| head): exit quietly, with nothing left to flush.
+        try:
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        except (OSError, ValueError):
+            pass
         return 0
+    except OSError as exc:  # stdout itself could not be written (a full disk)
+        print(f"malinv: error: standard output: {exc.strerror or exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("malinv: interrupted", file=sys.stderr)
         return 130
+    except Terminated:
+        print("malinv: terminated", file=sys.stderr)
+        return 143
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

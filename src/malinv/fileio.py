@@ -38,17 +38,18 @@ def _is_device(path: Path) -> bool:
     return stat.S_ISCHR(mode) or stat.S_ISBLK(mode) or stat.S_ISFIFO(mode)
 
 
-def check_targets(targets: list[Path], inputs: Iterable[str | Path] = ()) -> None:
+def check_targets(targets: list[str | Path], inputs: Iterable[str | Path] = ()) -> None:
     """Refuse outputs that are empty paths, folders, inputs, or each other."""
+    for target in targets:
+        if os.fspath(target) == "":
+            raise _fail(Path(), "the output path is empty")
     seen: dict[Path, Path] = {}
     real_inputs = {}
     for item in inputs:
         path = Path(item)
         if path.exists():
             real_inputs[_real(path)] = path
-    for target in targets:
-        if str(target) == "":
-            raise _fail(target, "the output path is empty")
+    for target in map(Path, targets):
         real = _real(target)
         if real.is_dir():
             raise _fail(target, "is a folder (give a file name)")
@@ -72,16 +73,16 @@ def _temporary(target: Path) -> Path:
 
 
 def write_all(
-    writers: dict[Path, Callable[[Path], None]], inputs: Iterable[str | Path] = ()
+    writers: list[tuple[str | Path, Callable[[Path], None]]], inputs: Iterable[str | Path] = ()
 ) -> list[Path]:
     """Create several files, all or none.
 
-    ``writers`` maps each target to a function that writes the whole content to the
-    path it is given. ``inputs`` are the command's input files, which no output may
-    replace.
+    ``writers`` pairs each target with a function that writes the whole content to
+    the path it is given. ``inputs`` are the command's input files, which no output
+    may replace.
     """
-    targets = [Path(t) for t in writers]
-    check_targets(targets, inputs)
+    check_targets([t for t, _ in writers], inputs)
+    targets = [Path(t) for t, _ in writers]
     temps: dict[Path, Path] = {}
     current = targets[0] if targets else Path()
     try:
@@ -90,7 +91,7 @@ def write_all(
             real = _real(target)
             if not _is_device(real):
                 temps[target] = _temporary(real)
-        for target, write in zip(targets, writers.values(), strict=True):
+        for target, (_, write) in zip(targets, writers, strict=True):
             current = target
             write(temps.get(target, _real(target)))
         for target, tmp in temps.items():
@@ -117,7 +118,7 @@ def atomic_write(
     never crosses file systems. If ``write`` fails, nothing is left behind and an
     existing file at ``path`` is untouched.
     """
-    return write_all({Path(path): write}, inputs)[0]
+    return write_all([(path, write)], inputs)[0]
 
 
 def atomic_write_text(path: str | Path, text: str, inputs: Iterable[str | Path] = ()) -> Path:

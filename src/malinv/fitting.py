@@ -235,6 +235,37 @@ def _resolve(
     return names, values
 
 
+MAX_SAMPLE_INTERVAL_S = 0.1
+MAX_WAIT_AFTER_BURN_S = 60.0
+
+
+def check_clock(track: Track, missile: Missile, ignition_time: float, free: bool) -> None:
+    """Refuse a track whose clock cannot be right, with a hint.
+
+    Samples slower than ``MAX_SAMPLE_INTERVAL_S`` mean milliseconds labelled as
+    seconds; a track that starts ``MAX_WAIT_AFTER_BURN_S`` after a known burn ends
+    means a clock offset (a camera's or the Unix epoch) that the ignition time must
+    absorb.
+    """
+    t = track.t
+    step = float(np.median(np.diff(t)))
+    if step >= MAX_SAMPLE_INTERVAL_S:
+        raise InputError(
+            track.source,
+            "t",
+            f"samples every {step:g} s over {t[-1] - t[0]:g} s: t looks like milliseconds "
+            "(label the column `t [ms]`)",
+        )
+    end = ignition_time + missile.burn_s[1]
+    if not free and t[0] > end + MAX_WAIT_AFTER_BURN_S:
+        raise InputError(
+            track.source,
+            "t",
+            f"t starts at {t[0]:g} s, {t[0] - end:g} s after the burn ends: shift the clock, "
+            "or set the ignition time (--fix ignition_time=T, or --free ignition_time)",
+        )
+
+
 def _check_range(spin_range: tuple[float, float] | None) -> tuple[float, float]:
     if spin_range is None:
         return (-MAX_SPIN_REV_S, MAX_SPIN_REV_S)
@@ -598,6 +629,7 @@ def fit(
     spins = _check_range(spin_range)
     if "spin" not in free_names and not spins[0] <= values["spin"] <= spins[1]:
         spins = (min(spins[0], values["spin"]), max(spins[1], values["spin"]))
+    check_clock(tr, m, values["ignition_time"], "ignition_time" in free_names)
     setup = Setup(m, units, inertia_rate_terms)
     problem = TrackProblem(setup, tr.t, tr.x, tr.y, free_names, values, opts.control)
 

@@ -24,6 +24,7 @@ BUNDLED = ("report-typical", "report-square-wave")
 LAWS = ("constant", "proportional")
 FORMAT = "malinv-missile/1"
 DEFAULT_FRICTION_RATE_RAD_S = 0.01
+MAX_MAGNITUDE = 1e30  # no missile quantity is larger in any unit
 
 
 @dataclass(frozen=True)
@@ -323,10 +324,14 @@ class _Reader:
 
     def _number(self, where: str, value: object) -> float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise self.fail(where, f"expected a number, got {value!r}")
-        if not math.isfinite(value):
-            raise self.fail(where, f"not a finite number ({value})")
-        return float(value)
+            raise self.fail(where, f"expected a number, got {str(value)[:40]!r}")
+        try:
+            number = float(value)
+        except OverflowError:
+            raise self.fail(where, f"{str(value)[:20]}... is too large") from None
+        if not math.isfinite(number) or abs(number) > MAX_MAGNITUDE:
+            raise self.fail(where, f"not a finite number of sane size ({number:g})")
+        return number
 
     def series(
         self, where: str, dimension: tuple[int, int, int], length: int | None = None
@@ -374,6 +379,8 @@ def parse_missile(text: str, source: str = "<string>", base_dir: Path | None = N
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise InputError(source, None, f"not valid TOML ({exc})") from None
+    except RecursionError:
+        raise InputError(source, None, "not a missile file: nested too deeply") from None
     r = _Reader(data, source)
     if data.get("format", FORMAT) != FORMAT:
         raise r.fail("format", f"expected {FORMAT!r}, got {data['format']!r}")

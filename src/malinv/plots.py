@@ -17,13 +17,15 @@ def plot_fit(result, path: str | Path) -> Path:
     result
         A :class:`~malinv.result.FitResult`.
     path
-        Output PNG, written atomically.
+        Output figure, written atomically; PNG, PDF or SVG by its extension.
     """
-    return atomic_write(path, fit_figure_writer(result))
+    fmt = Path(path).suffix.lower().lstrip(".") or "png"
+    return atomic_write(path, fit_figure_writer(result, fmt))
 
 
-def fit_figure_writer(result):
-    """A function that saves the fit figure (PNG) to the path it is given."""
+def fit_figure_writer(result, fmt: str = "png"):
+    """A function that saves the fit figure (in ``fmt``: png, pdf or svg) to the path
+    it is given."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -58,4 +60,4 @@ def fit_figure_writer(result):
     fig.suptitle(f"malinv fit: {Path(r.source).name if r.source else 'track'} ({text})")
     lim = np.nanmax(np.abs(np.concatenate([r.residual_x, r.residual_y, [band]])))
     ax_res.set_ylim(-1.15 * lim, 1.15 * lim)
-    return lambda tmp: fig.savefig(tmp, format="png", dpi=110)
+    return lambda tmp: fig.savefig(tmp, format=fmt, dpi=110)

@@ -440,6 +440,9 @@ def write_track(
     y_m: np.ndarray,
     length_unit: str = "in",
     comments: list[str] | None = None,
+    inputs: tuple | list = (),
 ) -> Path:
-    """Write a track CSV atomically (see :func:`format_track_csv`)."""
-    return atomic_write_text(path, format_track_csv(t_s, x_m, y_m, length_unit, comments))
+    """Write a track CSV atomically (see :func:`format_track_csv`); never over one of
+    ``inputs``."""
+    text = format_track_csv(t_s, x_m, y_m, length_unit, comments)
+    return atomic_write_text(path, text, inputs)

@@ -70,6 +70,7 @@ DIMENSION_NAMES = {
     RATE: "an angular rate (rad/s)",
 }
 
+MAX_POWER = 4  # the highest power any physical unit here needs is 2
 _TOKEN = re.compile(r"^([A-Za-z]+|1)(?:(?:\^|\*\*)(-?\d+))?$")
 
 
@@ -115,6 +116,8 @@ def parse_unit(unit: str) -> tuple[float, tuple[int, int, int]]:
             if base is None:
                 raise UnitError(f"unknown unit {unit!r}")
             power = sign * int(match.group(2) or 1)
+            if abs(power) > MAX_POWER:
+                raise UnitError(f"unit {unit!r}: a power beyond {MAX_POWER} is not a unit")
             factor *= base[0] ** power
             for k in range(3):
                 dims[k] += base[1][k] * power

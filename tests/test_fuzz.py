@@ -1,0 +1,91 @@
+"""Fuzzing: random and mutated track texts, missile files and option values never
+raise anything but malinv's own errors. Derandomized (the same examples every run)
+and budgeted to stay well under 30 s; ``benchmarks/fuzz.py`` runs longer."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from malinv import ComputationError, InputError, fit
+from malinv.cli import build_parser, parse_fix, parse_names, parse_range
+from malinv.missile import parse_missile
+from malinv.track import parse_track
+
+ROOT = Path(__file__).parents[1]
+TRACK = (ROOT / "data" / "track_15rps_mm.csv").read_text()[:6000]
+MISSILE = (ROOT / "src" / "malinv" / "missiles" / "report-typical.toml").read_text()
+EXAMPLES = int(__import__("os").environ.get("MALINV_FUZZ_EXAMPLES", "600"))
+FUZZ = settings(
+    derandomize=True, deadline=None, max_examples=EXAMPLES,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)  # fmt: skip
+PIECES = st.sampled_from(
+    [",", ";", "\t", "\n", "\r\n", "#", "[", "]", " ", "t", "x", "y", "[ms]", "[mm]", "nan",
+     "inf", "-", "1e300", "1_0", "0.5", "\ufeff", "\x00", "thrust [lbf]", "spin [rpm]", ":",
+     '"', "e", "9" * 40]
+)  # fmt: skip
+
+
+@st.composite
+def mutated(draw, text: str):
+    """``text`` with a few insertions, deletions and replacements."""
+    out = text
+    for _ in range(draw(st.integers(1, 6))):
+        i = draw(st.integers(0, max(len(out) - 1, 0)))
+        kind = draw(st.sampled_from(["insert", "delete", "replace", "cut"]))
+        piece = draw(st.one_of(PIECES, st.text(max_size=8)))
+        if kind == "insert":
+            out = out[:i] + piece + out[i:]
+        elif kind == "delete":
+            out = out[:i] + out[i + draw(st.integers(1, 40)) :]
+        elif kind == "replace":
+            out = out[:i] + piece + out[i + len(piece) :]
+        else:
+            out = out[:i]
+    return out
+
+
+def _safe(call, *args) -> None:
+    try:
+        call(*args)
+    except InputError as exc:
+        assert "\n" not in str(exc)
+
+
+@FUZZ
+@given(st.one_of(mutated(TRACK), st.text(max_size=400)))
+def test_track_texts(text):
+    _safe(parse_track, text, "fuzz.csv")
+
+
+@FUZZ
+@given(mutated(MISSILE))
+def test_missile_files(text):
+    _safe(parse_missile, text, "fuzz.toml")
+
+
+@FUZZ
+@given(st.text(max_size=40), st.text(max_size=40), st.text(max_size=20))
+def test_option_values(fix, free, spin_range):
+    _safe(parse_fix, fix)
+    _safe(parse_names, free, "--free")
+    _safe(parse_range, spin_range, "--spin-range")
+    argv = ["fit", "t.csv", "--fix", fix, "--free", free, "--spin-range", spin_range]
+    _safe(build_parser().parse_args, argv)
+
+
+@settings(derandomize=True, deadline=None, max_examples=max(EXAMPLES // 20, 10),
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])  # fmt: skip
+@given(mutated(TRACK))
+def test_fits_of_mutated_tracks(text):
+    try:
+        track = parse_track(text, "fuzz.csv")
+    except InputError:
+        return
+    try:
+        fit(track, missile="report-typical")
+    except (InputError, ComputationError) as exc:
+        assert "\n" not in str(exc)
