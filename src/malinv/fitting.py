@@ -45,7 +45,7 @@ from .parameters import (
     expand_names,
 )
 from .result import FitResult, Solve, build_result
-from .simulation import Setup, nozzle_track
+from .simulation import Setup, nozzle_rows
 from .track import Track, read_track
 from .uncertainty import analyse, information_inverse, noise_from_differences
 
@@ -99,6 +99,15 @@ class TrackProblem:
         self.n_residual = 0
         self.n_jacobian = 0
 
+    @classmethod
+    def sharing(cls, other: TrackProblem, control: StepControl) -> TrackProblem:
+        """The same problem, its arrays shared, at another step control."""
+        new = cls.__new__(cls)
+        new.__dict__.update(other.__dict__)
+        new.control = control
+        new.n_residual = new.n_jacobian = 0
+        return new
+
     def full(self, vector: np.ndarray) -> dict[str, float]:
         """All parameter values with the free ones from ``vector``."""
         values = dict(self.values)
@@ -109,24 +118,19 @@ class TrackProblem:
         """The free parameters of ``values``, in solver order."""
         return np.array([values[name] for name in self.free], dtype=float)
 
-    def _track(self, v: dict[str, float], jacobian: bool):
+    def _rows(self, v: dict[str, float], jacobian: bool):
         try:
-            return nozzle_track(
-                self.setup,
-                v["alpha"],
-                v["phase"],
-                v["spin"],
-                self.t,
-                v["ignition_time"],
-                v["thrust_scale"],
-                jacobian=self.directions if jacobian else False,
-                control=self.control,
+            return nozzle_rows(
+                self.setup, v, self.t, self.directions if jacobian else (), self.control
             )
         except ComputationError as exc:
             raise FloatingPointError(str(exc)) from None
 
-    def _residual(self, v: dict[str, float], xy: np.ndarray) -> np.ndarray:
-        r = np.concatenate([xy[:, 0] + v["offset_x"], xy[:, 1] + v["offset_y"]]) - self.data
+    def _residual(self, v: dict[str, float], rows: np.ndarray) -> np.ndarray:
+        n = self.n
+        r = np.empty(2 * n)
+        np.subtract(rows[:, 0] + v["offset_x"], self.data[:n], out=r[:n])
+        np.subtract(rows[:, 1] + v["offset_y"], self.data[n:], out=r[n:])
         if not np.all(np.isfinite(r)):
             raise FloatingPointError("model evaluation is not finite")
         return r
@@ -135,33 +139,33 @@ class TrackProblem:
         """Residuals (m) from one plain integration."""
         v = self.full(vector)
         self.n_residual += 1
-        return self._residual(v, self._track(v, jacobian=False)[0])
+        return self._residual(v, self._rows(v, jacobian=False)[0])
 
     def residual_and_jacobian(self, vector: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Residuals (m) and their Jacobian (m per parameter unit), one integration."""
         v = self.full(vector)
         self.n_jacobian += 1
-        xy, sens = self._track(v, jacobian=True)
-        r = self._residual(v, xy)
+        rows, integrated = self._rows(v, jacobian=True)
+        r = self._residual(v, rows)
         n = self.n
-        jac = np.zeros((2 * n, len(self.free)))
-        for k, name in enumerate(self.free):
+        k = len(integrated)
+        jac = np.zeros((2 * n, len(self.free)), order="F")  # columns contiguous
+        for j, name in enumerate(self.free):
             if name == "offset_x":
-                jac[:n, k] = 1.0
+                jac[:n, j] = 1.0
             elif name == "offset_y":
-                jac[n:, k] = 1.0
-            else:
-                column = self.directions.index(name)
-                jac[:n, k] = sens[:, 0, column]
-                jac[n:, k] = sens[:, 1, column]
+                jac[n:, j] = 1.0
+            elif name in integrated:
+                d = integrated.index(name)
+                jac[:n, j] = rows[:, 2 + d]
+                jac[n:, j] = rows[:, 2 + k + d]
+            else:  # phase on an ideal stand: the track turns about the vertical
+                jac[:n, j] = -rows[:, 1]
+                jac[n:, j] = rows[:, 0]
+        del rows
         if not np.all(np.isfinite(jac)):
             raise FloatingPointError("model sensitivities are not finite")
         return r, jac
-
-    def model_xy(self, values: dict[str, float]) -> np.ndarray:
-        """Model nozzle X, Y (m) with the offsets of ``values``, (n, 2)."""
-        xy = self._track(values, jacobian=False)[0]
-        return xy + np.array([values["offset_x"], values["offset_y"]])
 
     def bounds(self, spin_range: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
         """Bounds of the free parameters: |alpha| <= 0.2 rad, the spin range, the
@@ -311,9 +315,7 @@ class _Search:
         self.fast_index = window[search.subsample(len(window), search.SCAN_SAMPLES)]
         self.solutions: list[lsq.Solution] = []
         self.n_starts = 0
-        self.coarse = TrackProblem(
-            problem.setup, t, problem.data[:n], problem.data[n:], problem.free, v, COARSE_CONTROL
-        )
+        self.coarse = TrackProblem.sharing(problem, COARSE_CONTROL)
         self.field: search.Field | None = None
         self.field_spins: np.ndarray | None = None
         self._scanner: search.Scanner | None = None
@@ -358,10 +360,12 @@ class _Search:
                 rough.append(sol)
         if not rough:
             return
-        start = min(rough, key=lambda sol: sol.cost)
-        sol = self._solve(self.problem, start.x)
+        start = min(rough, key=lambda sol: sol.cost).x.copy()
+        del rough, sol  # a solution holds the residuals and the Jacobian: free them
+        sol = self._solve(self.problem, start)
         if sol is not None:
-            self.solutions.append(sol)
+            # Keep the best only: a solution holds the residuals and the Jacobian.
+            self.solutions = [min([*self.solutions, sol], key=lambda s: s.cost)]
 
     def burn_window(self) -> tuple[float, float]:
         """The track's time span where the thrust can act (s)."""

@@ -98,10 +98,7 @@ def autocorrelation(r: np.ndarray, lags: int) -> np.ndarray:
     denom = float(r @ r)
     if denom <= 0:
         return np.zeros(lags)
-    n = len(r)
-    spectrum = np.fft.rfft(r, 2 * n)
-    acov = np.fft.irfft(spectrum * np.conj(spectrum), 2 * n)[1 : lags + 1]
-    return acov / denom
+    return np.array([float(r[k:] @ r[:-k]) for k in range(1, lags + 1)]) / denom
 
 
 def ljung_box(series: tuple[np.ndarray, ...], lags: int) -> tuple[float, float, float]:
@@ -120,20 +117,33 @@ def residual_line(
     t: np.ndarray, rx: np.ndarray, ry: np.ndarray, oversample: int = 4
 ) -> tuple[float, float]:
     """The strongest line of the residuals' periodogram: its p-value against white
-    noise, and its frequency (Hz, signed: the sense of rotation)."""
+    noise, and its frequency (Hz, signed: the sense of rotation).
+
+    The periodogram is oversampled ``oversample`` times up to 2^20 points (beyond,
+    one point per bin: a smaller maximum, so the p-value errs on the safe side).
+    """
     n = len(t)
-    r = (rx - rx.mean()) + 1j * (ry - ry.mean())
-    power = float(np.vdot(r, r).real) / n  # 2 sigma^2: the mean periodogram of noise
-    if power <= 0 or n < 8:
+    if n < 8:
         return 1.0, 0.0
-    n_fft = 1 << math.ceil(math.log2(oversample * n))
-    periodogram = np.abs(np.fft.fft(r, n_fft)) ** 2 / n
-    freq = np.fft.fftfreq(n_fft, float(t[-1] - t[0]) / (n - 1))
-    k = int(np.argmax(periodogram))
+    r = np.empty(n, complex)
+    r.real = rx - rx.mean()
+    r.imag = ry - ry.mean()
+    power = float(np.vdot(r, r).real) / n  # 2 sigma^2: the mean periodogram of noise
+    if power <= 0:
+        return 1.0, 0.0
+    n_fft = max(1 << math.ceil(math.log2(n)), min(1 << 20, oversample * n))
+    n_fft = 1 << math.ceil(math.log2(n_fft))
+    spectrum = np.fft.fft(r, n_fft)
+    del r
+    k = int(np.argmax(spectrum.real**2 + spectrum.imag**2))
+    peak = float(abs(spectrum[k])) ** 2 / n
+    del spectrum
+    dt = float(t[-1] - t[0]) / (n - 1)
+    frequency = (k if k < n_fft // 2 else k - n_fft) / (n_fft * dt)
     # About 3 n independent bins once oversampled (the peaks between bins count;
     # checked by simulation of white noise, 31 to 10001 samples).
-    p = min(1.0, 3.0 * n * math.exp(-float(periodogram[k]) / power))
-    return p, float(freq[k])
+    p = min(1.0, 3.0 * n * math.exp(-peak / power))
+    return p, frequency
 
 
 def assess(

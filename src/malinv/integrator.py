@@ -130,19 +130,19 @@ def locate(
     """Where each sample falls: panel index (-1 at or before ``t0_s``), fraction of
     the panel in [0, 1], and d(fraction)/d(ignition time) (1/s)."""
     n = len(panels.start_s)
-    after = t_s > t0_s
+    index = np.full(len(t_s), -1, dtype=np.int64)
+    frac = np.zeros(len(t_s))
+    dfrac = np.zeros(len(t_s))
     if n == 0:
-        after = np.zeros(len(t_s), bool)
-    index = np.where(
-        after, np.clip(np.searchsorted(panels.start_s, t_s, side="right") - 1, 0, None), -1
-    )
-    if n == 0:
-        return index, np.zeros(len(t_s)), np.zeros(len(t_s))
-    i = np.maximum(index, 0)
-    h = np.where(after, panels.length_s[i], 1.0)
-    frac = np.where(after, np.clip((t_s - panels.start_s[i]) / h, 0.0, 1.0), 0.0)
-    t_v, h_v = panels.data[i, 1], panels.data[i, 3]
-    dfrac = np.where(after, -(t_v + frac * h_v) / h, 0.0)
+        return index, frac, dfrac
+    first = int(np.searchsorted(t_s, t0_s, side="right"))  # samples after the start
+    later = t_s[first:]
+    i = np.clip(np.searchsorted(panels.start_s, later, side="right") - 1, 0, None)
+    index[first:] = i
+    h = panels.length_s[i]
+    f = np.clip((later - panels.start_s[i]) / h, 0.0, 1.0)
+    frac[first:] = f
+    dfrac[first:] = -(panels.data[i, 1] + f * panels.data[i, 3]) / h
     return index, frac, dfrac
 
 
@@ -300,6 +300,7 @@ def execute(
     mode: str,
     nozzle_z_m: float,
     control: StepControl = DEFAULT_CONTROL,
+    out: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Run the driver over several parameter sets (C, or the Python twin).
 
@@ -321,6 +322,8 @@ def execute(
     mode
         ``"xy"``: nozzle X, Y (m) and their sensitivities, (n, 2 + 2 k), X block
         first; ``"state"``: the state and its sensitivities, (n, 7 + 7 k), state-major.
+    out
+        A C-contiguous float array of that shape to write into (default: a new one).
 
     Returns
     -------
@@ -336,16 +339,22 @@ def execute(
     loaded = _compiled.load()
     if loaded.driver is None:
         fn = loaded.functions[variant]
-        out, z_end, _ = _run_python(
+        rows, z_end, _ = _run_python(
             fn, n_dir, z0, p, c, panel_offset, panels, sample_offset, sample_f, sample_df,
             mode, ign_col, nozzle_z_m, control,
         )  # fmt: skip
+        if out is None:
+            return rows, z_end
+        out[...] = rows
         return out, z_end
     arrays = [np.ascontiguousarray(a, dtype=float) for a in (z0, p, c, panels, sample_f, sample_df)]
     z0c, pc, cc, panc, fc, dfc = arrays
     offsets = [np.ascontiguousarray(a, dtype=np.int64) for a in (panel_offset, sample_offset)]
     n_out = (2 + 2 * n_dir) if mode == "xy" else N_X * (1 + n_dir)
-    out = np.empty((len(fc), n_out))
+    if out is None:
+        out = np.empty((len(fc), n_out))
+    elif out.shape != (len(fc), n_out) or not out.flags.c_contiguous or out.dtype != float:
+        raise ValueError("execute: out must be a C-contiguous float array of the output's shape")
     z_end = np.empty_like(z0c)
     n_steps = ctypes.c_longlong(0)
     status = loaded.driver(

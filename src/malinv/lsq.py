@@ -6,8 +6,9 @@ integration with sensitivities). The solver asks for the Jacobian only at accept
 points, handles box bounds by an active set, and robust losses by the
 residual/Jacobian rescaling of Triggs et al. (as scipy's ``least_squares`` does).
 
-The step solves ``(J^T J + mu D^2) dx = -J^T r`` through the SVD of the
-column-scaled J, with the damping updated by Nielsen's rule.
+The step solves ``(J^T J + mu D^2) dx = -J^T r`` in the eigenbasis of the
+column-scaled normal matrix (no copy of a tall Jacobian), with the damping updated by
+Nielsen's rule.
 """
 
 from __future__ import annotations
@@ -114,7 +115,8 @@ def solve(
     status, message = 0, "the iteration limit was reached"
     for _ in range(max_iterations):
         rs, js = _scaled(r, jac, loss, f_scale)
-        scale = np.maximum(scale, np.linalg.norm(js, axis=0))
+        gram = js.T @ js
+        scale = np.maximum(scale, np.sqrt(np.clip(np.diag(gram), 0.0, None)))
         g = js.T @ rs
         # Active set: a parameter on a bound whose gradient pushes outward stays.
         free = ~(((x <= lower) & (g > 0)) | ((x >= upper) & (g < 0)))
@@ -123,19 +125,22 @@ def solve(
         ):
             status, message = 1, "the gradient vanished"
             break
-        a = js[:, free] / scale[free]
-        u, s, vt = np.linalg.svd(a, full_matrices=False)
+        # (a^T a + mu) dx = -a^T rs, a = J D^-1 on the free columns, in the eigenbasis
+        # of a^T a (the normal equations: no copy of the tall J is made).
+        sub = np.ix_(free, free)
+        eigval, eigvec = np.linalg.eigh(gram[sub] / np.outer(scale[free], scale[free]))
+        s, vt = np.sqrt(np.clip(eigval, 0.0, None)), eigvec.T
         if mu is None:
-            mu = 1e-3 * float(s[0] ** 2)
+            mu = 1e-3 * float(s.max() ** 2)
+        along = vt @ (g[free] / scale[free])
         step_ok = False
         while True:
-            coef = s / (s**2 + mu)
-            dx_scaled = -(vt.T @ (coef * (u.T @ rs)))
+            dx_scaled = -(vt.T @ (along / (s**2 + mu)))
             dx = np.zeros_like(x)
             dx[free] = dx_scaled / scale[free]
             x_new = np.clip(x + dx, lower, upper)
             dx = x_new - x
-            predicted = float(-(g @ dx) - 0.5 * np.sum((js @ dx) ** 2))
+            predicted = float(-(g @ dx) - 0.5 * (dx @ gram @ dx))
             try:
                 r_new = residual(x_new)
                 n_res += 1
@@ -150,7 +155,7 @@ def solve(
                 break
             mu *= nu
             nu *= 2.0
-            if not np.isfinite(mu) or mu > 1e30 * max(float(s[0] ** 2), 1e-300):
+            if not np.isfinite(mu) or mu > 1e30 * max(float(s.max() ** 2), 1e-300):
                 break
         if not step_ok:
             status, message = 3, "no step lowers the cost any further"
@@ -158,6 +163,7 @@ def solve(
         small_step = np.linalg.norm(dx * scale) <= xtol * (np.linalg.norm(x * scale) + xtol)
         small_cost = cost - cost_new <= ftol * cost
         x, cost = x_new, cost_new
+        r = jac = rs = js = None  # free the old iterate's arrays before the new ones
         r, jac = residual_and_jacobian(x)
         n_jac += 1
         cost = cost_of(r, loss, f_scale)

@@ -354,32 +354,39 @@ def _sets(
     panel_offset = np.concatenate([[0], np.cumsum([len(q[0].start_s) for q in parts])])
     sample_offset = np.concatenate([[0], np.cumsum(np.concatenate([q[4] for q in parts]))])
     consts = np.tile(setup.constants(), (len(z0), 1))
+    width = (2 + 2 * n_dir) if mode == "xy" else model.N_STATE * (1 + n_dir)
+    single = len(z0) == 1 and (len(t_s) == 0 or not parts[0][1][0] or parts[0][1].all())
+    # One set whose later samples form the tail of t_s: the driver writes into the result.
+    rows = np.empty((len(z0), len(t_s), width))
+    n_early = int((~parts[0][1]).sum()) if single else 0
     out, z_end = integrator.execute(
         variant,
         starts,
         p,
         consts,
         panel_offset,
-        np.concatenate([q[0].data for q in parts]),
+        parts[0][0].data if len(parts) == 1 else np.concatenate([q[0].data for q in parts]),
         sample_offset,
-        np.concatenate([q[2] for q in parts]),
-        np.concatenate([q[3] for q in parts]),
+        parts[0][2] if len(parts) == 1 else np.concatenate([q[2] for q in parts]),
+        parts[0][3] if len(parts) == 1 else np.concatenate([q[3] for q in parts]),
         mode,
         nozzle,
         control,
+        out=rows[0, n_early:] if single else None,
     )
-    if len(z0) == 1 and parts[0][1].all():
-        return out[None], z_end
-    rows = np.empty((len(z0), len(t_s), out.shape[1]))
     later = np.stack([part[1] for part in parts])
-    rows[later] = out  # row-major: set by set, sample by sample, as the driver wrote them
+    if not single:
+        rows[later] = out  # row-major: set by set, sample by sample, as the driver wrote them
     early = ~later
     if early.any():
         # Samples before the start: the initial state, or the exact spin up to ignition.
-        states = np.repeat(z0[:, None, :], len(t_s), axis=1)
-        for i in np.flatnonzero(skip & early.any(axis=1)):
-            states[i, early[i]] = _spin_forward(z0[i], t_s[early[i]] - t0_s, n_dir, ign_col, False)
-        zs = states[early]
+        pieces = []
+        for i in np.flatnonzero(early.any(axis=1)):
+            if skip[i]:
+                pieces.append(_spin_forward(z0[i], t_s[early[i]] - t0_s, n_dir, ign_col, False))
+            else:
+                pieces.append(np.repeat(z0[i][None], int(early[i].sum()), axis=0))
+        zs = np.concatenate(pieces)
         sens = None
         if n_dir:
             sens = zs[:, model.N_STATE :].reshape(len(zs), n_dir, model.N_STATE).transpose(0, 2, 1)
@@ -523,6 +530,43 @@ def nutation_rates(states: np.ndarray, x_dot: np.ndarray) -> tuple[np.ndarray, n
     return theta_dot, theta_ddot
 
 
+def nozzle_rows(
+    setup: Setup,
+    values: dict[str, float],
+    t_s: np.ndarray,
+    directions: tuple[str, ...] = (),
+    control: StepControl | None = None,
+) -> tuple[np.ndarray, tuple[str, ...]]:
+    """The driver's rows for one firing: X, Y (m) and their sensitivities.
+
+    Parameters
+    ----------
+    values
+        alpha, phase (rad), spin (rev/s), ignition_time (s), thrust_scale.
+    directions
+        Sensitivity directions wanted (names of ``model.SENS_NAMES``).
+
+    Returns
+    -------
+    rows, integrated
+        (n, 2 + 2 k): X, Y, then dX along the ``integrated`` directions, then dY
+        along them. ``integrated`` may lack the phase: on an ideal stand it follows
+        from symmetry, d(X, Y)/d(phase) = (-Y, X).
+    """
+    control = control or DEFAULT_CONTROL
+    variant, integrated = setup.variant(tuple(directions))
+    x0 = initial_state(values["spin"])
+    z0 = x0
+    if integrated:
+        sens0 = np.zeros((model.N_STATE, len(integrated)))
+        sens0[6, integrated.index("spin")] = TWO_PI
+        z0 = np.concatenate([x0, sens0.ravel(order="F")])
+    v = values
+    p = step_params(v["alpha"], v["phase"], v["ignition_time"], v["thrust_scale"])
+    rows, _ = _sets(setup, variant, z0[None], p[None], np.asarray(t_s, float), 0.0, "xy", control)
+    return rows[0], integrated
+
+
 def nozzle_track(
     setup: Setup,
     alpha: float,
@@ -553,9 +597,8 @@ def nozzle_track(
     jacobian
         Sensitivity directions, a tuple of names from ``alpha``, ``phase``, ``spin``,
         ``ignition_time``, ``thrust_scale`` (``True``: all five), propagated through
-        the integrator as the derivative of the discrete solution. On an ideal stand
-        the phase column follows from symmetry: the phase turns the whole track
-        about the vertical, so d(X, Y)/d(phase) = (-Y, X).
+        the integrator as the derivative of the discrete solution (see
+        :func:`nozzle_rows` for the phase on an ideal stand).
     control
         Step control (default :data:`malinv.integrator.DEFAULT_CONTROL`).
 
@@ -567,30 +610,28 @@ def nozzle_track(
         (n, 2, k) in m per (rad, rad, rev/s, s, 1), columns in the order asked, or
         None.
     """
-    control = control or DEFAULT_CONTROL
     wanted = model.SENS_NAMES if jacobian is True else tuple(jacobian or ())
-    variant, directions = setup.variant(wanted)
-    x0 = initial_state(spin)
-    z0 = x0
-    if directions:
-        sens0 = np.zeros((model.N_STATE, len(directions)))
-        sens0[6, directions.index("spin")] = TWO_PI
-        z0 = np.concatenate([x0, sens0.ravel(order="F")])
-    p = step_params(alpha, phase, ignition_time, thrust_scale)
-    rows, _ = _sets(setup, variant, z0[None], p[None], np.asarray(t_s, float), 0.0, "xy", control)
-    rows = rows[0]
+    values = {
+        "alpha": alpha, "phase": phase, "spin": spin, "ignition_time": ignition_time,
+        "thrust_scale": thrust_scale,
+    }  # fmt: skip
+    rows, integrated = nozzle_rows(setup, values, t_s, wanted, control)
     xy = rows[:, :2]
     if not wanted:
         return xy, None
-    k = len(directions)
-    sens = np.stack([rows[:, 2 : 2 + k], rows[:, 2 + k :]], axis=1)  # (n, 2, k)
-    columns = []
-    for name in wanted:
-        if name in directions:
-            columns.append(sens[:, :, directions.index(name)])
-        else:  # phase on an ideal stand
-            columns.append(np.stack([-xy[:, 1], xy[:, 0]], axis=1))
-    return xy, np.stack(columns, axis=-1)
+    jac = np.empty((len(rows), 2, len(wanted)))
+    for j, name in enumerate(wanted):
+        jac[:, :, j] = sensitivity(rows, integrated, name)
+    return xy, jac
+
+
+def sensitivity(rows: np.ndarray, integrated: tuple[str, ...], name: str) -> np.ndarray:
+    """d(X, Y)/d(name), (n, 2), from :func:`nozzle_rows`' output."""
+    k = len(integrated)
+    if name in integrated:
+        d = integrated.index(name)
+        return np.stack([rows[:, 2 + d], rows[:, 2 + k + d]], axis=1)
+    return np.stack([-rows[:, 1], rows[:, 0]], axis=1)  # phase on an ideal stand
 
 
 def nozzle_tracks(

@@ -220,39 +220,30 @@ def _number(text: str, source: str, where: str, name: str) -> float:
     return value
 
 
-def _decode(raw: bytes, source: str) -> str:
-    if raw.startswith((b"\xff\xfe", b"\xfe\xff")) or raw[:200].count(b"\x00") > 10:
-        raise InputError(source, None, "the file looks like UTF-16: save it as UTF-8")
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise InputError(
-            source, None, f"not UTF-8 text ({exc.reason} at byte {exc.start})"
-        ) from None
-    return text[1:] if text.startswith("\ufeff") else text
-
-
 def parse_track(text: str, source: str = "<memory>") -> Track:
     """Parse the text of a track CSV or test-stand log (see :func:`read_track`)."""
-    if text.startswith("\ufeff"):
-        text = text[1:]
-    lines = text.splitlines()
-    start = 0
+    return _parse(io.StringIO(text[1:] if text.startswith("\ufeff") else text), source)
+
+
+def _parse(stream, source: str) -> Track:
+    """Parse a track from a text stream, one line at a time."""
     metadata: dict[str, str] = {}
-    while start < len(lines) and (
-        not lines[start].strip() or lines[start].lstrip().startswith("#")
-    ):
-        match = _META.match(lines[start].strip())
+    start = 0
+    line = ""
+    for start, line in enumerate(stream):  # noqa: B007 - the header's index is kept
+        stripped = line.strip()
+        if stripped and not stripped.startswith("#"):
+            break
+        match = _META.match(stripped)
         if match:
             metadata[match.group(1).lower()] = match.group(2)
-        start += 1
-    if start == len(lines):
+    else:
         raise InputError(source, None, "no header row (expected e.g. 't [s],x [in],y [in]')")
     try:
-        reader = csv.reader(io.StringIO("\n".join(lines[start:])))
-        header = next(reader)
-    except csv.Error as exc:
+        header = next(csv.reader([line]))
+    except (csv.Error, StopIteration) as exc:
         raise InputError(source, f"line {start + 1}", f"cannot read the header: {exc}") from None
+    reader = csv.reader(stream)
     if (
         header
         and all(_NUMBER.fullmatch(h.strip()) for h in header if h.strip())
@@ -273,7 +264,8 @@ def parse_track(text: str, source: str = "<memory>") -> Track:
     number = start + 1
     previous = -math.inf
     try:
-        for number, row in enumerate(reader, start=start + 2):
+        for row in reader:
+            number = start + 1 + reader.line_num
             if not row or all(not cell.strip() for cell in row):
                 continue
             where = f"line {number}"
@@ -340,6 +332,8 @@ def parse_track(text: str, source: str = "<memory>") -> Track:
                 cols[name].append(float(text_value) if _NUMBER.fullmatch(text_value) else math.nan)
     except csv.Error as exc:
         raise InputError(source, f"line {number + 1}", f"cannot read the row: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise InputError(source, f"line {number + 1}", f"not UTF-8 text ({exc.reason})") from None
 
     t = np.frombuffer(cols["t"], dtype=float)
     x = np.frombuffer(cols["x"], dtype=float)
@@ -409,10 +403,17 @@ def read_track(path: str | Path) -> Track:
     if info.st_size > MAX_BYTES:
         raise InputError(source, None, f"is {info.st_size / 2**30:.1f} GiB: too large for a track")
     try:
-        raw = Path(path).read_bytes()
+        with open(path, "rb") as raw:
+            head = raw.read(200)
+            if head.startswith((b"\xff\xfe", b"\xfe\xff")) or head.count(b"\x00") > 10:
+                raise InputError(source, None, "the file looks like UTF-16: save it as UTF-8")
+            raw.seek(0)
+            with io.TextIOWrapper(raw, encoding="utf-8-sig", newline="") as text:
+                return _parse(text, source)
+    except UnicodeDecodeError as exc:
+        raise InputError(source, None, f"not UTF-8 text ({exc.reason})") from None
     except OSError as exc:
         raise InputError(source, None, f"cannot read: {exc.strerror or exc}") from None
-    return parse_track(_decode(raw, source), source)
 
 
 def format_track_csv(

@@ -46,11 +46,25 @@ def noise_from_differences(track_xy: np.ndarray) -> float:
 
 def scaled_svd(jac: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """SVD of the column-scaled Jacobian: ``(scale, s, vt)`` with
-    ``jac / scale = u diag(s) vt`` (zero columns get scale 1)."""
-    scale = np.linalg.norm(jac, axis=0)
-    scale = np.where(scale > 0, scale, 1.0)
-    _, s, vt = np.linalg.svd(jac / scale, full_matrices=False)
+    ``jac / scale = u diag(s) vt`` (zero columns get scale 1), by :func:`gram_svd`:
+    a tall Jacobian (millions of rows, a handful of columns) is never copied."""
+    scale, s, vt = gram_svd(jac.T @ jac)
     return scale, s, vt
+
+
+def gram_svd(gram: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(scale, s, vt)`` of the column-scaled J from its Gram matrix ``J^T J``.
+
+    The eigen-decomposition of the scaled Gram matrix gives the squared singular
+    values, decreasing: exact to about 1e-8 of the largest singular value, below
+    every threshold malinv applies (a variance inflation of 1e8 is 1e-4), and no
+    copy of a tall Jacobian is made.
+    """
+    scale = np.sqrt(np.clip(np.diag(gram), 0.0, None))
+    scale = np.where(scale > 0, scale, 1.0)
+    eigval, eigvec = np.linalg.eigh(gram / np.outer(scale, scale))
+    order = np.argsort(eigval)[::-1]
+    return scale, np.sqrt(np.clip(eigval[order], 0.0, None)), eigvec[:, order].T
 
 
 def information_inverse(jac: np.ndarray, rcond: float = 1e-13) -> np.ndarray:
@@ -227,7 +241,7 @@ def analyse(
     robust = loss != "linear"
     zero = zero_columns(jac, signal_scale * math.sqrt(n_res))
     keep = ~zero
-    jk = jac[:, keep]
+    jk = jac if keep.all() else jac[:, keep]
     cov = np.zeros((p, p))
     if robust:
         sigma = robust_sigma(residual)
