@@ -15,3 +15,22 @@ def replace_block(path: Path, name: str, text: str) -> None:
     head, _, rest = doc.partition(begin)
     _, _, tail = rest.partition(end)
     path.write_text(f"{head}{begin}\n{text}\n{end}{tail}", encoding="utf-8")
+
+
+def main(argv: list[str]) -> int:
+    """``python benchmarks/docblock.py DOC NAME SCRIPT [ARGS...]``: run a benchmark
+    script, print its output, and write it (fenced) into the block NAME of DOC."""
+    import subprocess
+    import sys
+
+    doc, name, *command = argv
+    out = subprocess.run([sys.executable, *command], capture_output=True, text=True, check=True)
+    print(out.stdout, end="")
+    replace_block(Path(doc), name, f"```text\n{out.stdout.rstrip()}\n```")
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main(sys.argv[1:]))

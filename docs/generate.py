@@ -13,8 +13,11 @@ what is generated:
 Commands and code run in a scratch folder holding a copy of ``data/``, so relative
 paths like ``data/track_5rps.csv`` work and nothing is written into the repository,
 one after another in the order of the doc (a later block can read an earlier one's
-file). Help texts are rendered at 100 columns. Wall times (``"seconds": ...`` in JSON)
-are shown as ``…``: they are the only thing that differs between runs.
+file). The one exception is ``{figures}`` in a command, which stands for
+``docs/figures`` when generating (the doc shows ``docs/figures``) and for a scratch
+folder when checking: that is how the figures in the docs are drawn. Help texts are
+rendered at 100 columns. Wall times (``"seconds": ...`` in JSON) are shown as ``…``:
+they are the only thing that differs between runs.
 """
 
 from __future__ import annotations
@@ -43,16 +46,23 @@ def _normalise(text: str) -> str:
     return "\n".join(line.rstrip() for line in text.strip("\n").splitlines())
 
 
+FIGURES = {"dir": None}
+
+
 def _run_cli(args: str) -> str:
     from malinv.cli import main
 
     out, err = io.StringIO(), io.StringIO()
+    target = FIGURES["dir"] or Path.cwd() / "figures"
+    target.mkdir(parents=True, exist_ok=True)
+    argv = [a.replace("{figures}", str(target)) for a in shlex.split(args)]
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         try:
-            code = main(shlex.split(args))
+            code = main(argv)
         except SystemExit as exc:  # --help, --version
             code = exc.code or 0
-    text = f"$ malinv {args}\n{out.getvalue()}{err.getvalue()}"
+    shown = args.replace("{figures}", "docs/figures")
+    text = f"$ malinv {shown}\n{out.getvalue()}{err.getvalue()}"
     if code:
         text += f"[exit {code}]\n"
     return _normalise(text)
@@ -161,13 +171,17 @@ def main(argv: list[str]) -> int:
         for name in bad:
             print(f"stale: {name}")
         return 1 if bad else 0
-    with scratch():
-        for path in documents():
-            text = path.read_text(encoding="utf-8")
-            new = render(text)
-            if new != text:
-                path.write_text(new, encoding="utf-8")
-                print(f"updated {path.relative_to(ROOT)}")
+    FIGURES["dir"] = DOCS / "figures"
+    try:
+        with scratch():
+            for path in documents():
+                text = path.read_text(encoding="utf-8")
+                new = render(text)
+                if new != text:
+                    path.write_text(new, encoding="utf-8")
+                    print(f"updated {path.relative_to(ROOT)}")
+    finally:
+        FIGURES["dir"] = None
     return 0
 
 

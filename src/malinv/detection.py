@@ -157,8 +157,14 @@ def calibrated_p(u: float, maxima: np.ndarray) -> float:
 def calibrated(statistic: float, k: int, basis: np.ndarray, upper_limit, method: str) -> Detection:
     """The verdict with the null distribution from :func:`null_maxima`; the search
     extent is reported as the basis rank (in ``search_area``) for information."""
-    maxima = null_maxima(basis, k)
-    p = calibrated_p(statistic, maxima)
+    if basis.shape[0] == 1:  # one template: the chi-square itself
+        p = chi2_sf(statistic, k)
+        threshold_value = threshold(k, 0.0)
+    else:
+        draws = int(min(20_000, max(CALIBRATION_DRAWS, 2e8 / basis.size)))
+        maxima = null_maxima(basis, k, draws)
+        p = calibrated_p(statistic, maxima)
+        threshold_value = float(np.quantile(maxima, 1.0 - LEVEL))
     detected = p < LEVEL
     limit = None if detected else upper_limit()
     return Detection(
@@ -167,7 +173,7 @@ def calibrated(statistic: float, k: int, basis: np.ndarray, upper_limit, method:
         alpha_upper95=limit,
         method=method,
         statistic=float(statistic),
-        threshold=float(np.quantile(maxima, 1.0 - LEVEL)),
+        threshold=threshold_value,
         dof=k,
         search_length=0.0,
         search_area=float(basis.shape[1]),

@@ -17,6 +17,10 @@ def _fmt(value: float, digits: int = 6) -> str:
     return f"{value:.{digits}g}"
 
 
+def _p(p: float) -> str:
+    return "p < 1e-300" if p == 0 else f"p = {p:.2g}"
+
+
 def verdict(result) -> str:
     """One line: is this a measurement, and was a malalignment detected?"""
     r = result
@@ -31,13 +35,13 @@ def verdict(result) -> str:
         return "no information on alpha in this track"
     if det.detected:
         return (
-            f"malalignment DETECTED (p = {det.p_value:.2g}, likelihood ratio "
+            f"malalignment DETECTED ({_p(det.p_value)}, likelihood ratio "
             f"{det.statistic:.4g} > {det.threshold:.3g})"
         )
     limit = (
         "" if det.alpha_upper95 is None else f": alpha < {det.alpha_upper95 * 1e3:.3g} mrad (95%)"
     )
-    return f"NO malalignment detected (p = {det.p_value:.2g}){limit}"
+    return f"NO malalignment detected ({_p(det.p_value)}){limit}"
 
 
 def fit_report(result, correlation_threshold: float = 0.5) -> str:
@@ -111,7 +115,12 @@ def fit_report(result, correlation_threshold: float = 0.5) -> str:
         lines.append(f"  correlated-residual intervals: Newey-West, {r.hac_bandwidth} lags")
     if r.detection is not None and r.detection.threshold is not None:
         d = r.detection
-        lines.append(f"  detection: {d.method}; L1 {d.search_length:.4g}, L2 {d.search_area:.4g}")
+        extent = (
+            ""
+            if "Monte Carlo" in d.method
+            else (f"; L1 {d.search_length:.4g}, L2 {d.search_area:.4g}")
+        )
+        lines.append(f"  detection: {d.method}{extent}")
     for text in r.warnings:
         lines.append(f"  warning: {text}")
     return "\n".join(line.rstrip() for line in lines)
