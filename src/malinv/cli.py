@@ -153,6 +153,16 @@ def _units_arg(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _thrust_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--thrust",
+        choices=("auto", "measured", "nominal"),
+        default="auto",
+        help="the model's thrust: the log's load cell (measured), the missile's curve "
+        "(nominal), or auto (measured when the log has a thrust column)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (flags as in CONVENTIONS.md)."""
     from . import __version__
@@ -178,11 +188,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print a JSON summary")
 
     f = sub.add_parser("fit", help="estimate alpha, phase and spin from a track CSV")
-    f.add_argument("track", help="track CSV")
-    f.add_argument("--missile", default="report-typical", help="bundled name or TOML path")
+    f.add_argument("track", help="track CSV or test-stand log")
+    f.add_argument(
+        "--missile", help="bundled name or TOML path (default: the log's, else report-typical)"
+    )
     f.add_argument("--free", default="", help="extra free parameters, comma-separated")
     f.add_argument("--fix", default="", help="NAME=VALUE,... fixed parameters")
     f.add_argument("--loss", choices=("linear", "soft_l1", "huber"), default="linear")
+    _thrust_arg(f)
     f.add_argument(
         "--noise",
         type=_positive,
@@ -310,9 +323,10 @@ def _cmd_fit(args: argparse.Namespace) -> int:
         inertia_rate_terms=args.inertia_rates,
         noise=args.noise,
         spin_range=spin_range,
+        thrust=args.thrust,
     )
     text = dumps(result.to_dict())
-    inputs = [args.track, args.missile]
+    inputs = [p for p in (args.track, args.missile) if p]
     writers = []
     if args.output is not None:
         writers.append((args.output, lambda tmp: tmp.write_text(text + "\n", encoding="utf-8")))

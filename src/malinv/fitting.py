@@ -22,13 +22,13 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from . import detection as det
-from . import goodness, lsq, model, search
+from . import goodness, logs, lsq, model, search
 from .errors import ComputationError, InputError
 from .integrator import DEFAULT_CONTROL, StepControl
 from .missile import Missile, load_missile
@@ -512,6 +512,42 @@ def _detection(
     return det.detect(grid_statistic, k, length, area, upper(), method)
 
 
+def _thrust_covariance(
+    problem: TrackProblem,
+    values: dict[str, float],
+    nominal: Missile,
+    curve: logs.CurveFit,
+    jacobian: np.ndarray,
+) -> np.ndarray:
+    """The load cell's noise in the estimate (linearised): the thrust curve's covariance
+    ``C`` propagated as ``G C G^T``, ``G = -J^+ J_curve``, with ``J_curve`` the track
+    residuals' central differences in the curve's parameters (one standard deviation
+    each)."""
+    x = problem.vector(values)
+    centre = curve.vector()
+    columns = []
+    for i, sd in enumerate(np.sqrt(np.diag(curve.covariance))):
+        if not sd > 0:
+            columns.append(np.zeros(len(jacobian)))
+            continue
+        sides = []
+        for sign in (1.0, -1.0):
+            shifted = centre.copy()
+            shifted[i] += sign * sd
+            trial = TrackProblem.sharing(problem, problem.control)
+            trial.setup = Setup(
+                curve.missile(nominal, shifted),
+                problem.setup.units,
+                problem.setup.inertia_rate_terms,
+            )
+            onset = float(shifted[2]) if len(shifted) > 2 else curve.onset
+            trial.values = dict(problem.values, ignition_time=onset)
+            sides.append(trial.residual(x))
+        columns.append((sides[0] - sides[1]) / (2 * sd))
+    gain = -np.linalg.pinv(jacobian) @ np.stack(columns, axis=1)
+    return gain @ curve.covariance @ gain.T
+
+
 def cramer_rao(
     t_s: np.ndarray,
     values: dict[str, float],
@@ -566,7 +602,7 @@ def local_fit(
 
 def fit(
     track: Track | str | Path,
-    missile: Missile | str = "report-typical",
+    missile: Missile | str | None = None,
     free: tuple[str, ...] | list[str] = (),
     fixed: dict[str, float] | None = None,
     loss: str = "linear",
@@ -574,16 +610,18 @@ def fit(
     inertia_rate_terms: bool = False,
     noise: float | None = None,
     spin_range: tuple[float, float] | None = None,
+    thrust: str = "auto",
     options: FitOptions | None = None,
 ) -> FitResult:
-    """Fit the forward model to a nozzle track.
+    """Fit the forward model to a nozzle track or a test-stand log.
 
     Parameters
     ----------
     track
         A :class:`~malinv.track.Track` or a path to a track CSV.
     missile
-        Missile (or bundled name / TOML path) that was fired.
+        Missile (or bundled name / TOML path) that was fired; default: the log's
+        ``# missile:`` line, else ``report-typical``.
     free
         Parameters to estimate besides the default alpha, phase and spin:
         ``ignition_time``, ``offset`` (both ``offset_x`` and ``offset_y``),
@@ -603,8 +641,14 @@ def fit(
         The camera's noise sigma, in the track's length unit, if known: the fit then
         warns when the residuals are much larger.
     spin_range
-        (low, high) rev/s to search; default +-50 rev/s. A narrower range (the
-        stand's set spin) makes detection more sensitive and the upper limit tighter.
+        (low, high) rev/s to search; default +-50 rev/s, or around a log's
+        tachometer. A narrower range (the stand's set spin) makes detection more
+        sensitive and the upper limit tighter.
+    thrust
+        ``"auto"`` (the log's thrust column when it has one), ``"measured"`` or
+        ``"nominal"`` (the missile's curve): see :mod:`malinv.logs`. With the measured
+        thrust the ignition time is the log's trigger or the measured onset (not
+        free), and the load cell's noise is added to the covariance.
     options
         :class:`FitOptions`.
 
@@ -623,14 +667,37 @@ def fit(
     started = time.perf_counter()
     opts = options or FitOptions()
     tr = track if isinstance(track, Track) else read_track(track)
-    m = load_missile(missile)
+    m = load_missile(logs.log_missile(tr, missile))
     if loss not in LOSSES:
         raise InputError("fit", "loss", f"expected one of {', '.join(LOSSES)}, got {loss!r}")
     free_names, values = _resolve(tr, free, fixed)
+    trigger = logs.log_ignition(tr)
+    if (
+        trigger is not None
+        and "ignition_time" not in free_names
+        and "ignition_time" not in (fixed or {})
+    ):
+        values["ignition_time"] = trigger
+    measured = logs.uses_measured(tr, thrust)
+    channel = tr.channels.get("thrust")
+    nominal = m
+    if measured:
+        if "ignition_time" in free_names:
+            raise InputError(
+                "fit", "free", "the measured thrust gives the ignition time: it cannot be free "
+                "(use thrust='nominal' to fit it)",
+            )  # fmt: skip
+        known = trigger is not None or "ignition_time" in (fixed or {})
+        curve = logs.fit_curve(channel, m, values["ignition_time"] if known else None, tr.source)
+        m = curve.missile(m)
+        values["ignition_time"] = curve.onset
+    logs.check_channels(tr, nominal, values["ignition_time"])
     if noise is not None and not (math.isfinite(float(noise)) and float(noise) > 0):
         raise InputError("fit", "noise", f"must be a positive number, got {noise!r}")
     stated_noise = None if noise is None else float(noise) * tr.length_factor
     spins = _check_range(spin_range)
+    if spin_range is None:
+        spins = logs.spin_range_from(tr, spins)
     if "spin" not in free_names and not spins[0] <= values["spin"] <= spins[1]:
         spins = (min(spins[0], values["spin"]), max(spins[1], values["spin"]))
     check_clock(tr, m, values["ignition_time"], "ignition_time" in free_names)
@@ -668,6 +735,23 @@ def fit(
         residual, jac = problem.residual_and_jacobian(problem.vector(values_hat))
     scale = max(float(np.max(np.abs(problem.data))), float(np.max(np.abs(residual))), 1e-9)
     unc = analyse(free_names, jac, residual, problem.n, loss, f_scale, opts.hac, scale)
+    thrust_info: dict = {"source": "nominal"}
+    if measured:
+        thrust_info = {
+            "source": "measured",
+            "level": curve.level,
+            "stretch": curve.stretch,
+            "onset_s": curve.onset,
+            "load_cell_sigma_n": curve.noise,
+            "curve_rms_n": curve.rms,
+            "shape_ok": curve.shape_ok,
+        }
+        extra = _thrust_covariance(problem, values_hat, nominal, curve, jac)
+        unc = replace(
+            unc,
+            covariance=unc.covariance + extra,
+            covariance_hac=None if unc.covariance_hac is None else unc.covariance_hac + extra,
+        )
     no_alpha_info = "alpha" in unc.no_effect
     rss0, p0 = problem.null_rss()
     sigma0 = math.sqrt(rss0 / max(2 * problem.n - p0, 1))
@@ -694,5 +778,6 @@ def fit(
         goodness=fit_ok,
         estimator="least_squares",
         seconds=time.perf_counter() - started,
+        thrust=thrust_info,
     )
     return build_result(solve, tr, m, loss, units, opts.hac, stated_noise)

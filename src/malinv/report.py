@@ -44,6 +44,20 @@ def verdict(result) -> str:
     return f"NO malalignment detected ({_p(det.p_value)}){limit}"
 
 
+def _thrust_lines(r) -> list[str]:
+    th = r.thrust
+    lines = []
+    if th.get("source") == "measured":
+        lines.append(
+            f"  thrust: the load cell's (the missile's curve x {th['level']:.4f}, time x "
+            f"{th['stretch']:.4f}, onset {th['onset_s']:.4f} s; load-cell noise "
+            f"{th['load_cell_sigma_n']:.3g} N in the stderr)"
+        )
+    if r.metadata:
+        lines.append("  log: " + ", ".join(f"{k} {v}" for k, v in r.metadata.items()))
+    return lines
+
+
 def fit_report(result, correlation_threshold: float = 0.5) -> str:
     """Text report of a :class:`~malinv.result.FitResult`.
 
@@ -66,6 +80,7 @@ def fit_report(result, correlation_threshold: float = 0.5) -> str:
         f"{r.length_unit}",
         f"  chi-square {_fmt(r.chisqr, 5)} {r.chisqr_unit}, reduced {_fmt(r.redchi, 5)} "
         f"{r.chisqr_unit}, dof {r.dof}, AIC {r.aic:.1f}, BIC {r.bic:.1f}",
+        *_thrust_lines(r),
         "",
         f"  {'parameter':<14} {'value':>12} {'stderr':>12}  {'unit':<6} {'rel.':>8}   "
         f"{'95% interval':<27} {'95%, correlated residuals':<27}",

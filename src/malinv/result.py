@@ -128,6 +128,9 @@ class Solve:
         ``"least_squares"`` or ``"ukf"``.
     seconds
         Wall time of the estimate.
+    thrust
+        The thrust that drove the model: ``{"source": "nominal"}``, or ``"measured"``
+        with the load-cell curve's ``level``, ``stretch`` and ``onset_s``.
     """
 
     names: tuple[str, ...]
@@ -144,6 +147,7 @@ class Solve:
     goodness: Goodness | None
     estimator: str
     seconds: float
+    thrust: dict = field(default_factory=lambda: {"source": "nominal"})
 
 
 @dataclass(frozen=True, repr=False)
@@ -193,6 +197,10 @@ class FitResult:
         Sample times (s), measured and fitted nozzle positions (track length unit).
     source, message, estimator, seconds
         The track's file, the estimator's message and name, its wall time (s).
+    metadata
+        The log's ``# key: value`` lines.
+    thrust
+        The thrust that drove the model (see :class:`Solve`).
     """
 
     parameters: dict[str, Estimate]
@@ -229,6 +237,8 @@ class FitResult:
     estimator: str = "least_squares"
     seconds: float = 0.0
     chisqr_unit: str = ""
+    metadata: dict[str, str] = field(default_factory=dict)
+    thrust: dict = field(default_factory=lambda: {"source": "nominal"})
 
     def __repr__(self) -> str:
         parts = []
@@ -293,6 +303,8 @@ class FitResult:
             "n_starts": self.n_starts,
             "seconds": self.seconds,
             "warnings": list(self.warnings),
+            "thrust": dict(self.thrust),
+            "metadata": dict(self.metadata),
         }
 
     def report(self, correlation_threshold: float = 0.5) -> str:
@@ -419,6 +431,8 @@ def build_result(
         estimator=solve.estimator,
         seconds=solve.seconds,
         chisqr_unit=chi_unit,
+        metadata=dict(track.metadata),
+        thrust=dict(solve.thrust),
     )
 
 
@@ -435,6 +449,13 @@ def _warnings(
         )
     if not solve.converged:
         out.append(f"the estimator did not converge ({solve.message}).")
+    th = solve.thrust
+    if th.get("source") == "measured" and not th["shape_ok"]:
+        out.append(
+            f"the load cell is not the missile's thrust curve scaled and stretched (rms misfit "
+            f"{th['curve_rms_n']:.3g} N against its noise {th['load_cell_sigma_n']:.3g} N): the "
+            "thrust driving the model is approximate; check the missile's thrust table."
+        )
     if det is not None:
         if det.threshold is None:
             out.append(f"alpha cannot be determined: {det.method}.")

@@ -152,14 +152,23 @@ class SimulationResult:
         x_dot = state_derivative(setup, self.state, self.t, p)
         return nutation_rates(self.state, x_dot)
 
+    def thrust(self) -> np.ndarray:
+        """The thrust acting at the sample times, N (the curve, scaled, from ignition)."""
+        tau = self.t - self.params["ignition_time"]
+        return self.params["thrust_scale"] * self.missile.thrust_n(tau)
+
     def to_track(
         self,
         noise: float = 0.0,
         seed: int | np.random.Generator | None = 0,
         length_unit: str = "in",
         source: str = "<simulated>",
+        thrust_noise: float | None = None,
+        spin_noise: float | None = None,
+        metadata: dict[str, str] | None = None,
     ) -> Track:
-        """The nozzle track as a :class:`~malinv.track.Track`, with camera noise.
+        """The nozzle track as a :class:`~malinv.track.Track` (a test-stand log with
+        ``thrust_noise`` or ``spin_noise``), with seeded noise.
 
         Parameters
         ----------
@@ -169,18 +178,38 @@ class SimulationResult:
             Seed (or a numpy Generator) of the noise: the same seed, the same track.
         length_unit
             The track's length unit (in, ft, mm, cm, m).
+        thrust_noise
+            Add a load cell: the thrust acting (:meth:`thrust`) plus white noise of
+            this fraction of its peak (0.015 for 1.5%), in lbf.
+        spin_noise
+            Add a tachometer: the body's roll rate plus white noise of this sigma,
+            rev/s.
+        metadata
+            ``# key: value`` lines of the log (``missile``, ``ignition_time``, ...).
         """
-        from .track import Track
+        from .track import Channel, Track
 
         factor = units.length_factor(length_unit)
         x, y = self.x.copy(), self.y.copy()
+        rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
         if noise:
             if not (math.isfinite(noise) and noise > 0):
                 raise InputError("simulate", "noise", f"must be a positive number, got {noise!r}")
-            rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
             shake = rng.normal(0.0, noise * factor, size=(2, len(self.t)))
             x, y = x + shake[0], y + shake[1]
-        return Track(self.t.copy(), x, y, length_unit, source=source)
+        channels = {}
+        lines = np.arange(len(self.t)) + 2 + len(metadata or {})
+        if thrust_noise is not None:
+            acting = self.thrust()
+            measured = acting + rng.normal(0.0, thrust_noise * float(np.max(acting)), len(acting))
+            channels["thrust"] = Channel(self.t.copy(), measured, "lbf", 0, lines)
+        if spin_noise is not None:
+            rate = self.spin + rng.normal(0.0, spin_noise, len(self.t))
+            channels["spin"] = Channel(self.t.copy(), rate, "rev/s", 0, lines)
+        return Track(
+            self.t.copy(), x, y, length_unit, channels=channels, metadata=dict(metadata or {}),
+            source=source,
+        )  # fmt: skip
 
     def __repr__(self) -> str:
         p = ", ".join(f"{k}={v:.6g}" for k, v in self.params.items())

@@ -58,12 +58,15 @@ class Channel:
         The file's unit for the column.
     n_dropouts
         Rows with an empty cell for this channel.
+    lines
+        The file's line number of each value.
     """
 
     t: np.ndarray
     values: np.ndarray
     unit: str
     n_dropouts: int = 0
+    lines: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
 
 @dataclass(frozen=True, repr=False)
@@ -260,6 +263,7 @@ def _parse(stream, source: str) -> Track:
     extra = {n: i for n, i in index.items() if n not in ("t", "x", "y", *CHANNELS)}
     width = len(header)
     cols = {n: array("d") for n in ("t", "x", "y", *channel_factor, *extra)}
+    row_lines = array("q")
     dropouts: list[int] = []
     number = start + 1
     previous = -math.inf
@@ -311,6 +315,7 @@ def _parse(stream, source: str) -> Track:
                 dropouts.append(number)
                 xy = [math.nan, math.nan]
             cols["t"].append(t_val * t_factor)
+            row_lines.append(number)
             cols["x"].append(xy[0] * l_factor)
             cols["y"].append(xy[1] * l_factor)
             for name, factor in channel_factor.items():
@@ -343,12 +348,14 @@ def _parse(stream, source: str) -> Track:
             source, None, f"only {int(keep.sum())} valid samples (need at least {MIN_SAMPLES})"
         )
     channels = {}
+    numbers = np.frombuffer(row_lines, dtype=np.int64)
     for name in channel_factor:
         values = np.frombuffer(cols[name], dtype=float)
         present = ~np.isnan(values)
         channels[name] = Channel(
-            t[present].copy(), values[present].copy(), unit_of[name], int((~present).sum())
-        )
+            t[present].copy(), values[present].copy(), unit_of[name], int((~present).sum()),
+            numbers[present].copy(),
+        )  # fmt: skip
     columns = {
         name: (np.frombuffer(cols[name], dtype=float)[keep].copy(), unit_of[name]) for name in extra
     }
@@ -422,15 +429,31 @@ def format_track_csv(
     y_m: np.ndarray,
     length_unit: str = "in",
     comments: list[str] | None = None,
+    channels: dict[str, tuple[np.ndarray, str]] | None = None,
+    metadata: dict[str, str] | None = None,
 ) -> str:
-    """Track CSV text: ``t [s],x [unit],y [unit]``, with ``#`` comment lines first."""
+    """Track CSV text: ``# key: value`` metadata and ``#`` comment lines, then
+    ``t [s],x [unit],y [unit]`` and any channels (``name: (values in SI at t, unit)``,
+    NaN written as an empty cell: a dropout)."""
     factor = units.length_factor(length_unit)
     out = io.StringIO()
+    for key, value in (metadata or {}).items():
+        out.write(f"# {key}: {value}\n")
     for line in comments or []:
         out.write(f"# {line}\n")
-    out.write(f"t [s],x [{length_unit}],y [{length_unit}]\n")
-    for ti, xi, yi in zip(t_s, np.asarray(x_m) / factor, np.asarray(y_m) / factor, strict=True):
-        out.write(f"{ti:.9f},{xi:.10e},{yi:.10e}\n")
+    channels = channels or {}
+    scaled = {}
+    for name, (values, unit) in channels.items():
+        scaled[name] = np.asarray(values, float) / CHANNELS[name][unit.lower()]
+    header = ["t [s]", f"x [{length_unit}]", f"y [{length_unit}]"]
+    header += [f"{name} [{unit}]" for name, (_, unit) in channels.items()]
+    out.write(",".join(header) + "\n")
+    xs, ys = np.asarray(x_m) / factor, np.asarray(y_m) / factor
+    for k, ti in enumerate(t_s):
+        cells = [f"{ti:.9f}"]
+        cells += ["" if math.isnan(v) else f"{v:.10e}" for v in (xs[k], ys[k])]
+        cells += ["" if math.isnan(v[k]) else f"{v[k]:.8e}" for v in scaled.values()]
+        out.write(",".join(cells) + "\n")
     return out.getvalue()
 
 
@@ -442,8 +465,23 @@ def write_track(
     length_unit: str = "in",
     comments: list[str] | None = None,
     inputs: tuple | list = (),
+    channels: dict[str, tuple[np.ndarray, str]] | None = None,
+    metadata: dict[str, str] | None = None,
 ) -> Path:
-    """Write a track CSV atomically (see :func:`format_track_csv`); never over one of
-    ``inputs``."""
-    text = format_track_csv(t_s, x_m, y_m, length_unit, comments)
+    """Write a track CSV (or a log, with ``channels`` and ``metadata``) atomically, never
+    over one of ``inputs`` (see :func:`format_track_csv`)."""
+    text = format_track_csv(t_s, x_m, y_m, length_unit, comments, channels, metadata)
     return atomic_write_text(path, text, inputs)
+
+
+def write_log(path: str | Path, track: Track, comments: list[str] | None = None) -> Path:
+    """Write a :class:`Track` with its channels and metadata as a test-stand log."""
+    channels = {}
+    for name, ch in track.channels.items():
+        full = np.full(len(track.t), np.nan)
+        full[np.searchsorted(track.t, ch.t)] = ch.values
+        channels[name] = (full, ch.unit)
+    return write_track(
+        path, track.t, track.x, track.y, track.length_unit, comments,
+        channels=channels, metadata=track.metadata,
+    )  # fmt: skip
