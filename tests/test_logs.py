@@ -245,7 +245,7 @@ BAD = {
 }
 
 
-@pytest.mark.parametrize("command", ["fit"])
+@pytest.mark.parametrize("command", ["fit", "filter"])
 @pytest.mark.parametrize("case", sorted(BAD))
 def test_a_bad_log_is_one_line_naming_file_line_and_column(case, command, tmp_path, capsys):
     edit, needle = BAD[case]

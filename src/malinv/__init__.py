@@ -9,6 +9,8 @@ The public API (imported on first use, so that a command loads only what it need
 - :func:`read_track`, :class:`Track`, :func:`write_track`: nozzle tracks (CSV);
 - :func:`fit`, :class:`FitResult`, :class:`FitOptions`, :class:`Estimate`: estimation
   with uncertainty, detection and goodness of fit;
+- :func:`filter`, :class:`FilterResult`, :class:`FilterOptions`: the unscented Kalman
+  filter over a track or test-stand log, with its history;
 - :class:`InputError`, :class:`ComputationError`, :class:`MalinvWarning`: bad input
   (file and field or line named), no answer, and malinv's own caveats.
 """
@@ -27,6 +29,9 @@ _EXPORTS = {
     "FitResult": "result",
     "FitOptions": "fitting",
     "fit": "fitting",
+    "FilterOptions": "filtering",
+    "FilterResult": "filtering",
+    "filter": "filtering",
     "Missile": "missile",
     "load_missile": "missile",
     "read_eng": "missile",

@@ -142,7 +142,8 @@ def clean_cache(keep_current: bool = True) -> list[Path]:
 class Model:
     """The loaded model: the C driver (or None) and the CasADi functions.
 
-    ``driver`` is the library's ``malinv_run`` (ctypes) when compiled; ``functions``
+    ``driver`` is the library's ``malinv_run`` and ``ukf`` its ``malinv_ukf`` (ctypes)
+    when compiled; ``functions``
     maps each name of ``STEP_FUNCTIONS`` and ``RHS_FUNCTIONS`` to a callable CasADi
     function (compiled, or the virtual machine's).
     """
@@ -151,6 +152,7 @@ class Model:
     functions: dict[str, ca.Function]
     library: Path | None
     compiled_here: bool = False
+    ukf: object | None = None
 
 
 def _load(library: Path, compiled_here: bool = False) -> Model:
@@ -163,11 +165,19 @@ def _load(library: Path, compiled_here: bool = False) -> Model:
         ptr, ptr, i64p,
     ]  # fmt: skip
     run.restype = ctypes.c_int
+    ukf = lib.malinv_ukf
+    i32, f64, i32p = ctypes.c_int, ctypes.c_double, ctypes.POINTER(ctypes.c_int)
+    ukf.argtypes = [
+        i32, i32, i32, ptr, ptr, f64, ptr, ptr, ptr, ptr, ptr, ptr, ptr, ptr, ptr, i32, ptr,
+        ptr, f64, f64, f64, ctypes.c_longlong, ptr, ptr, ptr, ptr, ptr, ptr, ptr, ptr, ptr,
+        i32p, i64p,
+    ]  # fmt: skip
+    ukf.restype = ctypes.c_int
     if lib.malinv_n_step_functions() != len(STEP_FUNCTIONS):
         raise OSError(f"{library}: the driver's step table does not match")
     names = [name for name, *_ in STEP_FUNCTIONS] + [name for name, _ in RHS_FUNCTIONS]
     fns = {name: ca.external(PREFIX + name, str(library)) for name in names}
-    return Model(run, fns, library, compiled_here)
+    return Model(run, fns, library, compiled_here, ukf)
 
 
 def _fallback(reason: str) -> Model:

@@ -211,6 +211,31 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("-o", "--output", help="write the JSON result here")
     f.add_argument("--plot", help="write a figure of the fit (PNG)")
 
+    flt = sub.add_parser(
+        "filter", help="replay a track or test-stand log through the unscented Kalman filter"
+    )
+    flt.add_argument("log", help="test-stand log or track CSV")
+    flt.add_argument(
+        "--missile", help="bundled name or TOML path (default: the log's, else report-typical)"
+    )
+    flt.add_argument("--free", default="", help="extra free parameters, comma-separated")
+    flt.add_argument("--fix", default="", help="NAME=VALUE,... fixed parameters")
+    _thrust_arg(flt)
+    flt.add_argument("--noise", type=_positive, help="the camera's noise sigma, track length unit")
+    flt.add_argument("--spin-range", help="LO:HI rev/s the start's scan searches")
+    flt.add_argument("--history", help="write the estimate after each sample here (CSV)")
+    flt.add_argument("--json", action="store_true", help="print the result as JSON")
+    flt.add_argument("-o", "--output", help="write the JSON result here")
+    flt.add_argument("--plot", help="write a figure of the estimates and innovations (PNG)")
+    flt.add_argument(
+        "--follow",
+        action="store_true",
+        help="keep reading a log that is still being written, printing the estimate, until "
+        "it stops growing for --timeout seconds or Ctrl-C",
+    )
+    flt.add_argument(
+        "--timeout", type=_positive, default=10.0, help="--follow: seconds without new data"
+    )
     v = sub.add_parser("validate", help="Appendix II checks against exact solutions")
     v.add_argument("--json", action="store_true")
 
@@ -305,25 +330,12 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     from .fitting import fit
     from .plots import fit_figure_writer
 
-    free = parse_names(args.free, "--free") if args.free else []
-    fixed = parse_fix(args.fix) if args.fix else {}
-    both = [n for n in free if n in fixed]
-    if both:
-        raise InputError(
-            "command line", "--free/--fix", f"{', '.join(both)} is both free and fixed"
-        )
-    spin_range = parse_range(args.spin_range, "--spin-range") if args.spin_range else None
     result = fit(
         args.track,
-        missile=args.missile,
-        free=free,
-        fixed=fixed,
         loss=args.loss,
         units=args.units,
         inertia_rate_terms=args.inertia_rates,
-        noise=args.noise,
-        spin_range=spin_range,
-        thrust=args.thrust,
+        **_fit_arguments(args),
     )
     text = dumps(result.to_dict())
     inputs = [p for p in (args.track, args.missile) if p]
@@ -333,6 +345,113 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     if args.plot is not None:
         check_targets([t for t, _ in writers] + [args.plot], inputs)
         writers.append((args.plot, fit_figure_writer(result, plot_format(args.plot))))
+    write_all(writers, inputs)  # all outputs or none, never over an input
+    print(text if args.json else result.report())
+    return 0
+
+
+def _fit_arguments(args: argparse.Namespace) -> dict:
+    """The estimator keywords shared by ``fit`` and ``filter``."""
+    free = parse_names(args.free, "--free") if args.free else []
+    fixed = parse_fix(args.fix) if args.fix else {}
+    both = [n for n in free if n in fixed]
+    if both:
+        raise InputError(
+            "command line", "--free/--fix", f"{', '.join(both)} is both free and fixed"
+        )
+    spin_range = parse_range(args.spin_range, "--spin-range") if args.spin_range else None
+    return {
+        "missile": args.missile,
+        "free": free,
+        "fixed": fixed,
+        "noise": args.noise,
+        "spin_range": spin_range,
+        "thrust": args.thrust,
+    }
+
+
+def _progress(result, n: int, stream) -> None:
+    parts = []
+    for name in result.history.values:
+        est = result.parameters[name]
+        factor, unit = (1e3, "mrad") if name == "alpha" else (1.0, est.unit)
+        se = "" if est.stderr is None else f" +/- {est.stderr * factor:.3g}"
+        parts.append(f"{name} {est.value * factor:.6g}{se} {unit}")
+    print(f"t = {result.t[-1]:.4f} s, {n} samples: " + ", ".join(parts), file=stream, flush=True)
+
+
+def _follow(args: argparse.Namespace, kwargs: dict):
+    """Filter a log while it grows; the result for the data at the end (timeout or
+    Ctrl-C)."""
+    import time
+
+    from .errors import IncompleteTrack
+    from .filtering import filter as run_filter
+    from .track import read_track
+
+    path = Path(args.log)
+    stream = sys.stderr if args.json else sys.stdout
+    poll, last_size, last_run, cost = 0.2, -1, -math.inf, 0.0
+    deadline = time.monotonic() + args.timeout
+    result = track = None
+    waiting = ""
+    try:
+        while time.monotonic() < deadline:
+            size = path.stat().st_size if path.exists() else -1
+            now = time.monotonic()
+            if size != last_size and now - last_run >= max(poll, 2 * cost):
+                last_size, last_run = size, now
+                deadline = now + args.timeout
+                try:
+                    track = read_track(path, complete_lines=True) if size >= 0 else None
+                    if track is not None:
+                        started = time.perf_counter()
+                        result = run_filter(track, **kwargs)
+                        cost = time.perf_counter() - started
+                        _progress(result, len(track.t), stream)
+                except IncompleteTrack as exc:
+                    why = exc.problem
+                except (InputError, ComputationError) as exc:
+                    if track is None:
+                        raise
+                    why = str(exc)  # not enough of the burn yet: wait for more
+                else:
+                    why = ""
+                if why and why != waiting:
+                    print(f"malinv: waiting: {why}", file=sys.stderr, flush=True)
+                waiting = why
+            time.sleep(poll)
+    except KeyboardInterrupt:
+        print("malinv: interrupted: the result for the data so far", file=sys.stderr)
+    track = read_track(path, complete_lines=True)
+    return run_filter(track, **kwargs)
+
+
+def _cmd_filter(args: argparse.Namespace) -> int:
+    from .fileio import check_targets, write_all
+    from .filtering import filter as run_filter
+    from .filtering import format_history
+    from .plots import filter_figure_writer
+
+    kwargs = _fit_arguments(args)
+    inputs = [p for p in (args.log, args.missile) if p]
+    targets = [t for t in (args.output, args.history, args.plot) if t is not None]
+    check_targets(targets, inputs)
+    if args.plot is not None:
+        plot_format(args.plot)
+    result = _follow(args, kwargs) if args.follow else run_filter(args.log, **kwargs)
+    text = dumps(result.to_dict())
+    writers = []
+    if args.output is not None:
+        writers.append((args.output, lambda tmp: tmp.write_text(text + "\n", encoding="utf-8")))
+    if args.history is not None:
+        history = format_history(result)
+        writers.append((args.history, lambda tmp: tmp.write_text(history, encoding="utf-8")))
+    if args.plot is not None:
+        from .fitting import fit
+
+        fitted = fit(args.log, **{k: v for k, v in kwargs.items()})
+        writers.append((args.plot, filter_figure_writer(result, fitted, plot_format(args.plot))))
     write_all(writers, inputs)  # all outputs or none, never over an input
     print(text if args.json else result.report())
     return 0
@@ -382,6 +501,7 @@ def _cmd_cache(args: argparse.Namespace) -> int:
 COMMANDS = {
     "simulate": _cmd_simulate,
     "fit": _cmd_fit,
+    "filter": _cmd_filter,
     "validate": _cmd_validate,
     "listing": _cmd_listing,
     "curves": _cmd_curves,

@@ -30,6 +30,11 @@ class InputError(ValueError):
         super().__init__(f"{location}: {problem}")
 
 
+class IncompleteTrack(InputError):
+    """A track with no header yet, or too few samples: a file still being written may
+    become a good one (``malinv filter --follow`` waits for it)."""
+
+
 class ComputationError(RuntimeError):
     """The computation could not give an answer (command-line exit status 1)."""
 

@@ -390,13 +390,14 @@ class _Search:
         self.local_fits(self._scanner.basins(scan, self.spin_range))
         return True
 
-    def verdict(self, solution: lsq.Solution) -> goodness.Goodness:
+    def verdict(self, residual: np.ndarray, x: np.ndarray) -> goodness.Goodness:
+        """Goodness of fit of the residuals at the free parameters ``x``."""
         p = self.problem
         dof = max(2 * p.n - len(p.free), 1)
-        sigma = math.sqrt(float(solution.residual @ solution.residual) / dof)
+        sigma = math.sqrt(float(residual @ residual) / dof)
         return goodness.assess(
-            p.t, solution.residual, p.n, dof, sigma, self.stated_noise,
-            _on_bound(p, solution, self.lower, self.upper), self.length_m, self.length_unit,
+            p.t, residual, p.n, dof, sigma, self.stated_noise,
+            _on_bound(p, x, self.lower, self.upper), self.length_m, self.length_unit,
         )  # fmt: skip
 
     def trusted(self, solution: lsq.Solution, verdict: goodness.Goodness) -> bool:
@@ -454,9 +455,9 @@ def _likelihood_ratio(problem: TrackProblem, residual: np.ndarray) -> float:
     return max(2 * problem.n * math.log(max(rss0, 1e-300) / rss1), 0.0)
 
 
-def _on_bound(problem: TrackProblem, sol: lsq.Solution, lower, upper) -> tuple[str, ...]:
+def _on_bound(problem: TrackProblem, x_free: np.ndarray, lower, upper) -> tuple[str, ...]:
     out = []
-    for name, x, lo, hi in zip(problem.free, sol.x, lower, upper, strict=True):
+    for name, x, lo, hi in zip(problem.free, x_free, lower, upper, strict=True):
         tol = 1e-9 * max(
             1.0, abs(lo) if math.isfinite(lo) else 1.0, abs(hi) if math.isfinite(hi) else 1.0
         )
@@ -467,7 +468,7 @@ def _on_bound(problem: TrackProblem, sol: lsq.Solution, lower, upper) -> tuple[s
 
 
 def _detection(
-    s: _Search, sol: lsq.Solution, statistic: float, no_alpha_info: bool, sigma0: float
+    s: _Search, statistic: float, no_alpha_info: bool, sigma0: float
 ) -> det.Detection | None:
     problem = s.problem
     if "alpha" not in problem.free:
@@ -666,10 +667,94 @@ def fit(
     """
     started = time.perf_counter()
     opts = options or FitOptions()
-    tr = track if isinstance(track, Track) else read_track(track)
-    m = load_missile(logs.log_missile(tr, missile))
     if loss not in LOSSES:
         raise InputError("fit", "loss", f"expected one of {', '.join(LOSSES)}, got {loss!r}")
+    prep = prepare(
+        track, missile, free, fixed, units, inertia_rate_terms, noise, spin_range, thrust,
+        opts.control, loss,
+    )  # fmt: skip
+    problem, s = prep.problem, prep.search
+    if opts.exhaustive:
+        s.exhaustive()
+        sol = s.best()
+        fit_ok = s.verdict(sol.residual, sol.x)
+    else:
+        # The fast path in stages, then everywhere, until a fit can be trusted.
+        for stage in (0, 1):
+            tried = s.fast(stage)
+            if not s.solutions:
+                continue
+            sol = s.best()
+            fit_ok = s.verdict(sol.residual, sol.x)
+            if s.field is not None or not tried or s.trusted(sol, fit_ok):
+                break
+        if s.field is None and (not s.solutions or not s.trusted(sol, fit_ok)):
+            s.exhaustive()
+            sol = s.best()
+            fit_ok = s.verdict(sol.residual, sol.x)
+    values_hat = canonical(problem.full(sol.x), "phase" in problem.free)
+    residual, jac = sol.residual, sol.jacobian
+    if values_hat["alpha"] != problem.full(sol.x)["alpha"]:
+        # The Jacobian at the canonical point (alpha >= 0) for the covariance.
+        residual, jac = problem.residual_and_jacobian(problem.vector(values_hat))
+    scale = max(float(np.max(np.abs(problem.data))), float(np.max(np.abs(residual))), 1e-9)
+    unc = analyse(problem.free, jac, residual, problem.n, loss, prep.f_scale, opts.hac, scale)
+    return finish(
+        prep, values_hat, unc, residual, jac, fit_ok, sol.converged, sol.message,
+        "least_squares", started, loss, opts.hac,
+    )  # fmt: skip
+
+
+@dataclass
+class Prepared:
+    """A track made ready for an estimator (see :func:`prepare`).
+
+    Attributes
+    ----------
+    track, missile, nominal
+        The track, the missile that drives the model (with a log's measured thrust)
+        and the one named.
+    curve
+        The load cell's fitted curve, or None (the nominal thrust).
+    problem, search
+        The residuals and the search over them (its scans, its detection statistics).
+    f_scale, stated_noise
+        The robust losses' scale and the camera noise the user stated (m, or None).
+    units
+        The model's arithmetic.
+    sigma_d
+        The camera noise estimated from the track's differences, m.
+    """
+
+    track: Track
+    missile: Missile
+    nominal: Missile
+    curve: logs.CurveFit | None
+    problem: TrackProblem
+    search: _Search
+    f_scale: float
+    stated_noise: float | None
+    units: str
+    sigma_d: float
+
+
+def prepare(
+    track: Track | str | Path,
+    missile: Missile | str | None,
+    free: tuple[str, ...] | list[str],
+    fixed: dict[str, float] | None,
+    units: str,
+    inertia_rate_terms: bool,
+    noise: float | None,
+    spin_range: tuple[float, float] | None,
+    thrust: str,
+    control: StepControl,
+    loss: str = "linear",
+) -> Prepared:
+    """Read and check a track or log, resolve its missile, thrust, ignition, spin range
+    and parameters, and set up the residuals and the search (see :func:`fit`)."""
+    tr = track if isinstance(track, Track) else read_track(track)
+    m = load_missile(logs.log_missile(tr, missile))
     free_names, values = _resolve(tr, free, fixed)
     trigger = logs.log_ignition(tr)
     if (
@@ -678,17 +763,17 @@ def fit(
         and "ignition_time" not in (fixed or {})
     ):
         values["ignition_time"] = trigger
-    measured = logs.uses_measured(tr, thrust)
-    channel = tr.channels.get("thrust")
+    curve = None
     nominal = m
-    if measured:
+    if logs.uses_measured(tr, thrust):
         if "ignition_time" in free_names:
             raise InputError(
                 "fit", "free", "the measured thrust gives the ignition time: it cannot be free "
                 "(use thrust='nominal' to fit it)",
             )  # fmt: skip
         known = trigger is not None or "ignition_time" in (fixed or {})
-        curve = logs.fit_curve(channel, m, values["ignition_time"] if known else None, tr.source)
+        start = values["ignition_time"] if known else None
+        curve = logs.fit_curve(tr.channels["thrust"], m, start, tr.source)
         m = curve.missile(m)
         values["ignition_time"] = curve.onset
     logs.check_channels(tr, nominal, values["ignition_time"])
@@ -702,41 +787,38 @@ def fit(
         spins = (min(spins[0], values["spin"]), max(spins[1], values["spin"]))
     check_clock(tr, m, values["ignition_time"], "ignition_time" in free_names)
     setup = Setup(m, units, inertia_rate_terms)
-    problem = TrackProblem(setup, tr.t, tr.x, tr.y, free_names, values, opts.control)
+    problem = TrackProblem(setup, tr.t, tr.x, tr.y, free_names, values, control)
 
     sigma_d = noise_from_differences(np.stack([tr.x, tr.y], axis=1))
     f_scale = 2.0 * max(sigma_d, 1e-12)
     s = _Search(problem, m, sigma_d, loss, f_scale, spins)
     s.stated_noise, s.length_m, s.length_unit = stated_noise, tr.length_factor, tr.length_unit
-    if opts.exhaustive:
-        s.exhaustive()
-        sol = s.best()
-        fit_ok = s.verdict(sol)
-    else:
-        # The fast path in stages, then everywhere, until a fit can be trusted.
-        for stage in (0, 1):
-            tried = s.fast(stage)
-            if not s.solutions:
-                continue
-            sol = s.best()
-            fit_ok = s.verdict(sol)
-            if s.field is not None or not tried or s.trusted(sol, fit_ok):
-                break
-        if s.field is None and (not s.solutions or not s.trusted(sol, fit_ok)):
-            s.exhaustive()
-            sol = s.best()
-            fit_ok = s.verdict(sol)
-    statistic = _likelihood_ratio(problem, sol.residual)
+    return Prepared(tr, m, nominal, curve, problem, s, f_scale, stated_noise, units, sigma_d)
 
-    values_hat = canonical(problem.full(sol.x), "phase" in free_names)
-    residual, jac = sol.residual, sol.jacobian
-    if values_hat["alpha"] != problem.full(sol.x)["alpha"]:
-        # The Jacobian at the canonical point (alpha >= 0) for the covariance.
-        residual, jac = problem.residual_and_jacobian(problem.vector(values_hat))
-    scale = max(float(np.max(np.abs(problem.data))), float(np.max(np.abs(residual))), 1e-9)
-    unc = analyse(free_names, jac, residual, problem.n, loss, f_scale, opts.hac, scale)
+
+def finish(
+    prep: Prepared,
+    values_hat: dict[str, float],
+    unc,
+    residual: np.ndarray,
+    jac: np.ndarray,
+    fit_ok: goodness.Goodness,
+    converged: bool,
+    message: str,
+    estimator: str,
+    started: float,
+    loss: str = "linear",
+    hac: bool = True,
+    work: tuple[int, int] | None = None,
+) -> FitResult:
+    """The verdicts and the result of an estimate (the fit's or the filter's): the load
+    cell's noise added to the covariance, detection, identifiability. ``work`` is the
+    estimator's (starts or passes, model evaluations), default the search's."""
+    problem, s, curve = prep.problem, prep.search, prep.curve
+    free_names = list(problem.free)
+    statistic = _likelihood_ratio(problem, residual)
     thrust_info: dict = {"source": "nominal"}
-    if measured:
+    if curve is not None:
         thrust_info = {
             "source": "measured",
             "level": curve.level,
@@ -746,7 +828,7 @@ def fit(
             "curve_rms_n": curve.rms,
             "shape_ok": curve.shape_ok,
         }
-        extra = _thrust_covariance(problem, values_hat, nominal, curve, jac)
+        extra = _thrust_covariance(problem, values_hat, prep.nominal, curve, jac)
         unc = replace(
             unc,
             covariance=unc.covariance + extra,
@@ -755,7 +837,7 @@ def fit(
     no_alpha_info = "alpha" in unc.no_effect
     rss0, p0 = problem.null_rss()
     sigma0 = math.sqrt(rss0 / max(2 * problem.n - p0, 1))
-    detection = _detection(s, sol, statistic, no_alpha_info, sigma0)
+    detection = _detection(s, statistic, no_alpha_info, sigma0)
     not_determined = set(unc.no_effect)
     for group in unc.confounded:
         not_determined.update(group)
@@ -769,15 +851,15 @@ def fit(
         uncertainty=unc,
         residual=residual,
         jacobian=jac,
-        converged=sol.converged,
-        message=sol.message,
-        n_evaluations=problem.n_residual + problem.n_jacobian,
-        n_starts=s.n_starts,
+        converged=converged,
+        message=message,
+        n_evaluations=work[1] if work else problem.n_residual + problem.n_jacobian,
+        n_starts=work[0] if work else s.n_starts,
         not_determined=frozenset(not_determined),
         detection=detection,
         goodness=fit_ok,
-        estimator="least_squares",
+        estimator=estimator,
         seconds=time.perf_counter() - started,
         thrust=thrust_info,
     )
-    return build_result(solve, tr, m, loss, units, opts.hac, stated_noise)
+    return build_result(solve, prep.track, prep.missile, loss, prep.units, hac, prep.stated_noise)

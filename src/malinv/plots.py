@@ -61,3 +61,69 @@ def fit_figure_writer(result, fmt: str = "png"):
     lim = np.nanmax(np.abs(np.concatenate([r.residual_x, r.residual_y, [band]])))
     ax_res.set_ylim(-1.15 * lim, 1.15 * lim)
     return lambda tmp: fig.savefig(tmp, format=fmt, dpi=110)
+
+
+_AXIS = {
+    "alpha": (1e3, "alpha [mrad]"),
+    "phase": (1.0, "phase [rad]"),
+    "spin": (1.0, "spin [rev/s]"),
+    "ignition_time": (1.0, "ignition time [s]"),
+    "thrust_scale": (1.0, "thrust scale [1]"),
+}
+
+
+def filter_figure_writer(result, fit=None, fmt: str = "png"):
+    """A function that saves the filter's figure to the path it is given: each free
+    parameter against time with its +/- 2 sigma band (and the fit's final value when
+    ``fit``, a :class:`~malinv.result.FitResult`, is given), and the innovations with
+    their predicted +/- 2 sigma bounds."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    r = result
+    h = r.history
+    u = r.length_unit
+    names = list(h.values)
+    rows = len(names) + 2
+    fig = Figure(figsize=(10, 1.9 * rows + 0.6), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(rows, 1, sharex=True)
+    for ax, name in zip(axes, names, strict=False):
+        factor, label = _AXIS.get(name, (1.0, f"{name} [{u}]"))
+        v, sd = h.values[name] * factor, h.sd[name] * factor
+        ax.fill_between(h.t, v - 2 * sd, v + 2 * sd, color="C0", alpha=0.25, lw=0,
+                        label="filter +/- 2 sigma")  # fmt: skip
+        ax.plot(h.t, v, color="C0", lw=1.0, label="filter estimate")
+        if r.first_pass is not None:
+            g = r.first_pass
+            ax.plot(g.t, g.values[name] * factor, color="C3", lw=0.8, ls=":",
+                    label="first pass (from the scan's start)")  # fmt: skip
+        if fit is not None and fit.parameters[name].free:
+            ax.axhline(fit.parameters[name].value * factor, color="k", ls="--", lw=1.0,
+                       label=f"fit: {fit.parameters[name].value * factor:.6g}")  # fmt: skip
+        final = r.parameters[name]
+        if final.stderr is not None:
+            lo, hi = final.value - 3 * final.stderr, final.value + 3 * final.stderr
+            spread = max(hi - lo, 1e-12) * factor
+            centre = final.value * factor
+            ax.set_ylim(centre - 12 * spread, centre + 12 * spread)
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="upper right", fontsize=7)
+    for k, (ax, axis) in enumerate(zip(axes[len(names) :], ("X", "Y"), strict=True)):
+        nu, sd = h.innovation[:, k], h.innovation_sd[:, k]
+        ax.plot(h.t, nu, lw=0.6, color=f"C{k + 1}", label=f"{axis} innovation")
+        ax.plot(h.t, 2 * sd, color="k", lw=0.8, label="+/- 2 sigma (predicted)")
+        ax.plot(h.t, -2 * sd, color="k", lw=0.8)
+        lim = 4 * float(np.nanmedian(sd)) if np.any(np.isfinite(sd)) else 1.0
+        ax.set_ylim(-lim, lim)
+        ax.set_ylabel(f"{axis} innovation [{u}]")
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="upper right", fontsize=7)
+    axes[-1].set_xlabel("t [s]")
+    alpha = r.parameters["alpha"]
+    fig.suptitle(
+        f"malinv filter: {Path(r.source).name if r.source else 'log'} (alpha = "
+        f"{alpha.value * 1e3:.4g} mrad, mean NIS {r.mean_nis:.3f})"
+    )
+    return lambda tmp: fig.savefig(tmp, format=fmt, dpi=110)

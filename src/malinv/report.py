@@ -44,6 +44,15 @@ def verdict(result) -> str:
     return f"NO malalignment detected ({_p(det.p_value)}){limit}"
 
 
+def _work(r) -> str:
+    if r.estimator == "ukf":
+        return f"{r.n_starts} filter pass{'es' if r.n_starts != 1 else ''}"
+    return (
+        f"{r.n_starts} local fit{'s' if r.n_starts != 1 else ''}, {r.n_evaluations} model "
+        "evaluations"
+    )
+
+
 def _thrust_lines(r) -> list[str]:
     th = r.thrust
     lines = []
@@ -68,14 +77,14 @@ def fit_report(result, correlation_threshold: float = 0.5) -> str:
     ``correlation_threshold``, and the warnings.
     """
     r = result
+    hac_column = any(e.ci95_hac is not None for e in r.parameters.values())
     lines = [
-        f"malinv fit of {r.source or 'a track'}: missile {r.missile}, {r.units} units, "
-        f"{r.loss} loss",
+        f"malinv {'filter' if r.estimator == 'ukf' else 'fit'} of {r.source or 'a track'}: "
+        f"missile {r.missile}, {r.units} units, {r.loss} loss",
         f"  {verdict(r)}",
         f"  {r.n_samples} samples, t = {r.t[0]:.4g} to {r.t[-1]:.4g} s, "
         f"{r.n_dropouts} dropout{'s' if r.n_dropouts != 1 else ''} skipped",
-        f"  {'converged' if r.converged else 'NOT CONVERGED'} ({r.n_starts} local "
-        f"fit{'s' if r.n_starts != 1 else ''}, {r.n_evaluations} model evaluations); rms residual "
+        f"  {'converged' if r.converged else 'NOT CONVERGED'} ({_work(r)}); rms residual "
         f"{_fmt(r.rms_residual, 4)} {r.length_unit}; noise sigma {_fmt(r.noise_sigma, 4)} "
         f"{r.length_unit}",
         f"  chi-square {_fmt(r.chisqr, 5)} {r.chisqr_unit}, reduced {_fmt(r.redchi, 5)} "
@@ -83,7 +92,7 @@ def fit_report(result, correlation_threshold: float = 0.5) -> str:
         *_thrust_lines(r),
         "",
         f"  {'parameter':<14} {'value':>12} {'stderr':>12}  {'unit':<6} {'rel.':>8}   "
-        f"{'95% interval':<27} {'95%, correlated residuals':<27}",
+        f"{'95% interval':<27} {'95%, correlated residuals' if hac_column else '':<27}",
     ]
     for name in PARAMETERS:
         est = r.parameters[name]

@@ -479,10 +479,14 @@ class Scanner:
         )
 
     def basins(
-        self, scan: Scan, spin_range: tuple[float, float], count: int = N_BASINS
+        self,
+        scan: Scan,
+        spin_range: tuple[float, float],
+        count: int = N_BASINS,
+        refine: bool = True,
     ) -> list[Candidate]:
         """The best ``count`` local minima of a profile, each refined on two finer grids
-        (inside ``spin_range``)."""
+        (inside ``spin_range``) when ``refine``."""
         c = scan.cost
         idx = [
             i
@@ -491,8 +495,8 @@ class Scanner:
         ]
         idx.sort(key=lambda i: c[i])
         best = [scan.candidates[i] for i in idx[:count]]
-        if not best:
-            return []
+        if not best or not refine:
+            return best
         step = float(np.min(np.diff(scan.spins))) if len(scan.spins) > 1 else self.step
         for width in (step, step / 4.0):
             offsets = np.linspace(-width, width, REFINE_POINTS)

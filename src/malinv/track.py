@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from . import units
-from .errors import InputError
+from .errors import IncompleteTrack, InputError
 from .fileio import atomic_write_text
 
 MIN_SAMPLES = 20
@@ -241,7 +241,7 @@ def _parse(stream, source: str) -> Track:
         if match:
             metadata[match.group(1).lower()] = match.group(2)
     else:
-        raise InputError(source, None, "no header row (expected e.g. 't [s],x [in],y [in]')")
+        raise IncompleteTrack(source, None, "no header row (expected e.g. 't [s],x [in],y [in]')")
     try:
         header = next(csv.reader([line]))
     except (csv.Error, StopIteration) as exc:
@@ -344,7 +344,7 @@ def _parse(stream, source: str) -> Track:
     x = np.frombuffer(cols["x"], dtype=float)
     keep = ~np.isnan(x)
     if keep.sum() < MIN_SAMPLES:
-        raise InputError(
+        raise IncompleteTrack(
             source, None, f"only {int(keep.sum())} valid samples (need at least {MIN_SAMPLES})"
         )
     channels = {}
@@ -373,7 +373,7 @@ def _parse(stream, source: str) -> Track:
     )
 
 
-def read_track(path: str | Path) -> Track:
+def read_track(path: str | Path, complete_lines: bool = False) -> Track:
     """Read a nozzle track CSV or test-stand log.
 
     The file has an optional BOM, LF or CRLF line ends, ``#`` comment lines (and
@@ -387,6 +387,9 @@ def read_track(path: str | Path) -> Track:
     ----------
     path
         The CSV file.
+    complete_lines
+        Read only up to the last line end (a file a running stand is still writing:
+        its last line may be half written).
 
     Returns
     -------
@@ -415,7 +418,11 @@ def read_track(path: str | Path) -> Track:
             if head.startswith((b"\xff\xfe", b"\xfe\xff")) or head.count(b"\x00") > 10:
                 raise InputError(source, None, "the file looks like UTF-16: save it as UTF-8")
             raw.seek(0)
-            with io.TextIOWrapper(raw, encoding="utf-8-sig", newline="") as text:
+            stream = raw
+            if complete_lines:
+                data = raw.read()
+                stream = io.BytesIO(data[: data.rfind(b"\n") + 1])
+            with io.TextIOWrapper(stream, encoding="utf-8-sig", newline="") as text:
                 return _parse(text, source)
     except UnicodeDecodeError as exc:
         raise InputError(source, None, f"not UTF-8 text ({exc.reason})") from None

@@ -1,0 +1,307 @@
+"""The unscented Kalman filter: the compiled loop against filterpy, agreement with the
+fit, the measured thrust, the history and JSON, --follow, failures."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import threading
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import malinv
+from malinv import filtering, ukf
+from malinv.cli import main
+from malinv.errors import ComputationError
+from malinv.missile import load_missile
+from malinv.simulation import Setup
+from malinv.track import read_track, write_log
+
+DATA = Path(__file__).parents[1] / "data"
+TRUTH = json.loads((DATA / "truth.json").read_text())
+INCH = 0.0254
+
+
+def _replay_case(extras: tuple[str, ...]):
+    """A short jittered track with dropouts, and a prior for the layout."""
+    m = load_missile("report-typical")
+    rng = np.random.default_rng(7)
+    t = np.arange(260) / 1000.0 + rng.uniform(-2e-4, 2e-4, 260)
+    t[0] = 0.0
+    run = malinv.simulate(m, 3e-3, 0.7, 5.3, t=t, ignition_time=0.03, thrust_scale=1.02)
+    track = run.to_track(0.02, 3)
+    meas = np.stack([track.x + 0.1 * INCH, track.y - 0.05 * INCH], axis=1)
+    meas[[40, 41, 120, 200]] = np.nan  # dropouts: predict-only steps
+    fixed = (0.03, 1.0, 0.1 * INCH, -0.05 * INCH)
+    layout = ukf.Layout(extras, fixed)
+    x0 = np.zeros(layout.n)
+    x0[5], x0[6], x0[7] = 2 * np.pi * 5.25, 2e-3, 2e-3
+    var = [1e-18] * 3 + [1e-16] * 2 + [(2 * np.pi * 0.1) ** 2, 1e-4, 1e-4]
+    start = {"ignition_time": (0.031, 1e-5), "thrust_scale": (1.0, 1e-2),
+             "offset_x": (0.0, 1e-4), "offset_y": (0.0, 1e-4)}  # fmt: skip
+    for name in extras:
+        x0[layout.index(name)] = start[name][0]
+        var.append(start[name][1])
+    R = np.eye(2) * (0.02 * INCH) ** 2
+    return Setup(m), layout, t, meas, x0, np.diag(var), np.array([1.0, 0, 0, 0]), R
+
+
+@pytest.mark.parametrize("extras", [(), ("ignition_time", "thrust_scale", "offset_x", "offset_y")])
+def test_the_compiled_filter_equals_filterpy(extras):
+    args = _replay_case(extras)
+    fast = ukf.run_fast(*args)
+    ref = ukf.run_filterpy(*args)
+    scale_x = np.max(np.abs(ref.x), axis=0) + 1e-300
+    assert np.max(np.abs(fast.x - ref.x) / scale_x) < 1e-9
+    assert np.max(np.abs(fast.P - ref.P)) < 1e-9 * np.max(np.abs(ref.P))
+    np.testing.assert_allclose(fast.nis, ref.nis, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(fast.q_end, ref.q_end, rtol=0, atol=1e-12)
+    # Dropouts are predict-only steps.
+    assert np.isnan(fast.nis[[40, 41, 120, 200]]).all() and np.isfinite(fast.nis[42])
+
+
+def test_the_covariance_stays_symmetric_and_positive_definite():
+    p = ukf.run_fast(*_replay_case(("offset_x", "offset_y")))
+    assert np.array_equal(p.P, np.transpose(p.P, (0, 2, 1)))
+    d = np.sqrt(np.einsum("kii->ki", p.P))
+    correlation = p.P / (d[:, :, None] * d[:, None, :])
+    assert np.min(np.linalg.eigvalsh(correlation)) > 0
+    np.linalg.cholesky(p.P)  # every step's P factorises
+
+
+def test_a_covariance_that_is_not_positive_definite_is_a_computation_error():
+    setup, layout, t, meas, x0, P0, q0, R = _replay_case(())
+    P0[6, 6] = -1e-4
+    for runner in (ukf.run_fast, ukf.run_filterpy):
+        with pytest.raises(ComputationError, match="lost positive definiteness"):
+            runner(setup, layout, t[:5], meas[:5], x0, P0, q0, R)
+
+
+def _compare(result, fit, names=("alpha", "phase", "spin"), within=0.2):
+    for name in names:
+        f = fit.parameters[name]
+        r = result.parameters[name]
+        assert abs(r.value - f.value) < within * f.stderr, (name, r.value, f.value, f.stderr)
+        assert 0.9 < r.stderr / f.stderr < 1.1, (name, r.stderr, f.stderr)
+
+
+@pytest.mark.parametrize("name", ["log_hot_motor.csv", "log_cold_motor.csv", "track_5rps.csv"])
+def test_the_filter_agrees_with_the_fit_on_the_bundled_data(name):
+    result = malinv.filter(DATA / name)
+    fit = malinv.fit(DATA / name)
+    assert result.estimator == "ukf" and result.measurement and result.detection.detected
+    _compare(result, fit)
+    lo, hi = result.nis_band
+    assert lo < result.mean_nis < hi
+    truth = TRUTH[name]
+    a = result.parameters["alpha"]
+    assert abs(a.value - truth["alpha"]) < 3.5 * a.stderr
+
+
+@pytest.mark.parametrize("spin", [0.0, 2.0, 15.0, -10.0])
+def test_the_filter_agrees_with_the_fit_across_spins(spin):
+    track = malinv.simulate("report-typical", 2.5e-3, -1.1, spin).to_track(0.02, 11)
+    _compare(malinv.filter(track), malinv.fit(track))
+
+
+def test_optional_parameters_are_states():
+    track = malinv.read_track(DATA / "track_delayed.csv")
+    free = ["ignition_time", "offset"]
+    result = malinv.filter(track, free=free)
+    fit = malinv.fit(track, free=free)
+    names = ("alpha", "phase", "spin", "ignition_time", "offset_x", "offset_y")
+    _compare(result, fit, names, within=0.3)
+    assert set(result.history.values) == {"alpha", "phase", "spin", "ignition_time",
+                                          "offset_x", "offset_y"}  # fmt: skip
+
+
+def test_a_wrong_start_does_not_matter(monkeypatch):
+    track = malinv.simulate("report-typical", 3e-3, 0.7, 5.3).to_track(0.02, 5)
+    good = filtering._starts
+
+    def wrong(prep, count, everywhere=False):
+        start = good(prep, 1)[0]
+        return [dict(start, spin=start["spin"] + 0.15, alpha=1e-3, phase=-2.0)]
+
+    monkeypatch.setattr(filtering, "_starts", wrong)
+    result = malinv.filter(track)
+    assert abs(result.pass_summaries[0]["start_spin"] - 5.45) < 0.05
+    _compare(result, malinv.fit(track))
+
+
+def test_a_hot_motor_log_gives_an_unbiased_alpha_with_the_measured_thrust():
+    run = malinv.simulate("report-typical", 3e-3, 0.7, 5.3, thrust_scale=1.05)
+    log = run.to_track(0.02, 4, thrust_noise=0.015)
+    measured = malinv.filter(log).parameters["alpha"]
+    nominal = malinv.filter(log, thrust="nominal").parameters["alpha"]
+    assert abs(measured.value - 3e-3) < 3 * measured.stderr
+    assert abs(nominal.value / 3e-3 - 1.05**2) < 0.003  # biased 10% without the load cell
+
+
+@pytest.mark.slow
+def test_the_filter_with_measured_thrust_is_unbiased_and_covers():
+    """Monte Carlo: 30 logs of a motor 5% hot and 30 of one 4% cold, load cell 1.5%."""
+    for scale in (1.05, 0.96):
+        z = []
+        for seed in range(30):
+            run = malinv.simulate("report-typical", 3e-3, 0.7, 5.3, thrust_scale=scale)
+            a = malinv.filter(run.to_track(0.02, 200 + seed, thrust_noise=0.015))
+            z.append((a.value("alpha") - 3e-3) / a.parameters["alpha"].stderr)
+        z = np.array(z)
+        assert abs(z.mean()) < 3 / math.sqrt(30), (scale, z.mean())
+        assert 0.6 < z.std() < 1.3, (scale, z.std())
+        assert np.mean(np.abs(z) < 1.96) >= 0.85
+
+
+@pytest.mark.parametrize("damping", [0.5, 5.0])
+def test_a_stand_with_roll_damping_reports_the_initial_spin(damping):
+    m = load_missile("report-typical")
+    damped = replace(m, roll_damping_n_m_s=float(damping))
+    run = malinv.simulate(damped, 3e-3, 0.7, 6.0)
+    assert run.spin[-1] < 0.97 * run.spin[0]  # the roll rate decays visibly
+    result = malinv.filter(run.to_track(0.02, 2), missile=damped)
+    spin = result.parameters["spin"]
+    assert abs(spin.value - 6.0) < 4 * spin.stderr
+
+
+def test_alpha_and_phase_are_fixed_together():
+    with pytest.raises(malinv.InputError, match="alpha and phase together"):
+        malinv.filter(DATA / "track_5rps.csv", fixed={"phase": 0.7})
+    fixed = malinv.filter(DATA / "track_5rps.csv", fixed={"phase": 0.7, "alpha": 3e-3})
+    assert not fixed.parameters["alpha"].free and fixed.parameters["spin"].free
+
+
+def test_history_csv_and_json_follow_the_conventions(tmp_path, capsys):
+    hist, out = tmp_path / "h.csv", tmp_path / "r.json"
+    code = main(["filter", str(DATA / "log_hot_motor.csv"), "--history", str(hist),
+                 "-o", str(out), "--json"])  # fmt: skip
+    assert code == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed == json.loads(out.read_text())
+    assert printed["estimator"] == "ukf" and printed["metadata"]["serial"] == "SN-0042"
+    lo, hi = printed["nis_band95"]
+    assert lo < printed["mean_nis"] < hi and len(printed["passes"]) == 2
+    lines = hist.read_text().splitlines()
+    assert lines[0] == ("t [s],alpha [rad],alpha_sd [rad],phase [rad],phase_sd [rad],"
+                        "spin [rev/s],spin_sd [rev/s],nis")  # fmt: skip
+    last = [float(v) for v in lines[-1].split(",")]
+    p = printed["parameters"]
+    # The history is the filter's own; the final stderr adds the load cell's share.
+    assert abs(last[1] - p["alpha"]["value"]) < 0.3 * last[2] < p["alpha"]["stderr"]
+    assert abs(last[5] - p["spin"]["value"]) < 0.3 * last[6]
+    assert len(lines) == 1 + printed["n_samples"]
+
+
+def test_the_history_ends_near_the_final_estimate(tmp_path):
+    """The history is the second pass as it ran, its prior (3 first-pass standard
+    deviations) included; the final estimate has that prior removed: they differ by
+    under half a standard deviation, the final sd about 5% wider."""
+    result = malinv.filter(DATA / "track_5rps.csv")
+    for name in ("alpha", "phase", "spin"):
+        est = result.parameters[name]
+        assert abs(result.history.values[name][-1] - est.value) < 0.5 * est.stderr
+        assert 0.9 < result.history.sd[name][-1] / est.stderr < 1.0
+    assert result.first_pass.t.size == (result.n_samples + 1) // 2  # every other sample
+
+
+def test_the_plot_is_written(tmp_path, capsys):
+    png = tmp_path / "f.png"
+    assert main(["filter", str(DATA / "track_5rps.csv"), "--plot", str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+    assert "malinv filter of" in capsys.readouterr().out
+
+
+def test_a_filter_failure_is_exit_1_in_one_line(monkeypatch, tmp_path, capsys):
+    def fail(*args, **kwargs):
+        raise ukf._failure(5, 0.123)
+
+    monkeypatch.setattr(ukf, "run_fast", fail)
+    out = tmp_path / "r.json"
+    assert main(["filter", str(DATA / "track_5rps.csv"), "-o", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("malinv: cannot compute: the filter failed at t = 0.123 s")
+    assert err.count("\n") == 1 and not out.exists()
+
+
+def _writer(
+    source: Path, target: Path, chunks: int, pause: float, mode: str = "wb"
+) -> threading.Thread:
+    """Write ``source`` into ``target`` in pieces cut mid-line, like a running stand
+    (after a pause when appending)."""
+    data = source.read_bytes()
+    cuts = np.linspace(0, len(data), chunks + 1).astype(int)
+
+    def run() -> None:
+        if mode == "ab":
+            time.sleep(0.7)
+        with open(target, mode) as f:
+            for a, b in itertools.pairwise(cuts):
+                f.write(data[a:b])
+                f.flush()
+                time.sleep(pause)
+
+    return threading.Thread(target=run, daemon=True)
+
+
+def test_follow_filters_a_file_that_is_still_being_written(tmp_path, capsys):
+    live, hist = tmp_path / "live.csv", tmp_path / "h.csv"
+    writer = _writer(DATA / "log_hot_motor.csv", live, 12, 0.15)
+    writer.start()
+    code = main(["filter", str(live), "--follow", "--timeout", "1.5", "--json",
+                 "--history", str(hist)])  # fmt: skip
+    writer.join()
+    assert code == 0
+    captured = capsys.readouterr()
+    followed = json.loads(captured.out)
+    assert captured.err.count("samples: alpha") >= 2  # estimates printed as it grew
+    whole = malinv.filter(DATA / "log_hot_motor.csv")
+    assert followed["n_samples"] == whole.n_samples
+    assert followed["parameters"]["alpha"]["value"] == pytest.approx(whole.value("alpha"), 1e-12)
+    assert hist.read_text().count("\n") == 1 + whole.n_samples
+
+
+def test_follow_keeps_the_data_so_far_after_ctrl_c(tmp_path, monkeypatch, capsys):
+    live, hist = tmp_path / "live.csv", tmp_path / "h.csv"
+    data = (DATA / "log_hot_motor.csv").read_bytes()
+    live.write_bytes(data[: len(data) // 2] + b"0.5")  # half a file, cut mid-line
+    calls = {"n": 0}
+    real_sleep = time.sleep
+
+    def sleep(seconds: float) -> None:
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        real_sleep(min(seconds, 0.01))
+
+    monkeypatch.setattr(time, "sleep", sleep)
+    code = main(["filter", str(live), "--follow", "--history", str(hist)])
+    assert code == 0
+    captured = capsys.readouterr()
+    assert "interrupted: the result for the data so far" in captured.err
+    n = len(read_track(live, complete_lines=True).t)
+    assert hist.read_text().count("\n") == 1 + n
+    assert "malinv filter of" in captured.out
+
+
+def test_follow_waits_for_a_file_that_has_no_header_yet(tmp_path, capsys):
+    live = tmp_path / "live.csv"
+    live.write_text("# missile: report-typical\n")
+    writer = _writer(DATA / "log_hot_motor.csv", live, 4, 0.3, "ab")
+    writer.start()
+    assert main(["filter", str(live), "--follow", "--timeout", "1.5"]) == 0
+    writer.join()
+    assert "malinv: waiting: no header row" in capsys.readouterr().err
+
+
+def test_filter_on_a_written_log_matches_the_track_object(tmp_path):
+    run = malinv.simulate("report-typical", 2e-3, 1.0, 8.0)
+    log = run.to_track(0.02, 9, spin_noise=0.05, metadata={"serial": "X"})
+    write_log(tmp_path / "log.csv", log)
+    a, b = malinv.filter(log), malinv.filter(tmp_path / "log.csv")
+    assert a.value("alpha") == pytest.approx(b.value("alpha"), rel=1e-7)
+    assert b.metadata == {"serial": "X"}
