@@ -194,3 +194,15 @@ def test_pivot_and_unbalance_fields_are_read(tmp_path):
     assert missile.friction_rate_rad_s == 0.5
     assert missile.cg_offset_m == pytest.approx((0.1 * INCH_M, 0.0))
     assert parse_unit("kg*m**2")[1] == (1, 2, 0)
+
+
+@pytest.mark.parametrize("hold", [True, False])
+def test_a_table_evaluates_vectors_as_its_right_limits(hold):
+    from malinv.missile import Table
+
+    table = Table(np.array([0.0, 0.05, 0.05, 0.6, 0.65, 0.65, 1.0]),
+                  np.array([0.0, 3.0, 3.2, 2.0, 1.9, 1.5, 0.0]), hold)  # fmt: skip
+    tau = np.concatenate([np.linspace(-0.5, 1.5, 2001), table.time_s])
+    want = np.array([table.limits(float(s))[1] for s in tau])
+    np.testing.assert_array_equal(table(tau), want)
+    assert table(0.05)[0] == 3.2 and table(0.65)[0] == 1.5  # right-continuous at a step

@@ -2,23 +2,33 @@
 filter.
 
 The filter (:mod:`malinv.ukf`) estimates the same parameters as the fit, sample by
-sample. Its start comes from the data, never from the user: the fit's spectral scan
-proposes a few starts (spin, and alpha and phase from the scan's linear templates;
-a tachometer narrows the scan, a trigger sets the ignition time) and each runs a first
-pass under wide priors (spin +-max(0.25 rev/s, 3%), alpha 10 mrad in each component);
-the pass the data find likeliest wins. Wide priors cost accuracy: the first pass's
-sigma points sample the nozzle's path over a wide spread of spins, so its statistical
-linearisation loses information and its estimate can sit a few of its own standard
-deviations from the optimum. So a second pass starts over from the first one's
-estimate, with priors ``RECENTRE`` (10) times the first pass's standard deviations:
-wide enough that the prior holds 1% of the data's information, narrow enough that the
-filter is linear over them. It reaches the batch fit's accuracy (see
-``benchmarks/study_filter.py``). The camera's noise is the stated one, or first the
-track's difference estimate and then the first pass's innovations.
+sample. Its start comes from the data, never from the user:
+
+1. The fit's fast scan around the track's spectral lines (narrowed by a tachometer;
+   the trigger sets the ignition time) proposes starts: spin, and alpha and phase from
+   the scan's linear templates.
+2. A first pass, on every other sample, under wide priors: spin +-max(0.1 rev/s,
+   0.5%) (three steps of the scan's grid), alpha 10 mrad in each of alpha cos phase
+   and alpha sin phase, ignition 3 ms, thrust scale 0.1, offsets 1 cm. The next
+   start (then those of a scan of the whole spin range) only if its mean NIS is above
+   the 95% band of a consistent filter; a first pass that followed the log but not
+   from its start is run again from its own end (at most three times).
+3. A second pass, re-centred on the first: its prior is ``RECENTRE`` (3) first-pass
+   standard deviations. Wide priors cost accuracy (the sigma points sample the
+   nozzle's path over a wide spread of spins, so the statistical linearisation loses
+   information); a prior three first-pass deviations wide is narrow enough for the
+   filter to be linear over it. That prior came from the same data, so its
+   information is removed from the final estimate (information form, exact for a
+   linear model): the second pass reaches the batch fit's estimate and its
+   uncertainty (``benchmarks/study_filter.py``).
+4. The camera's noise is the stated one, else the track's difference estimate for
+   the first pass and, for the second, the residuals' at the first pass's estimate,
+   iterated (at most three second passes) until the pass assumes the noise its
+   estimate leaves.
 
 The result is a :class:`FilterResult`: a :class:`~malinv.result.FitResult` (the same
-parameters, covariance, goodness of fit and detection, computed from the filter's
-final estimate) with the second pass's history.
+parameters, covariance, goodness of fit and detection, computed at the filter's final
+estimate) with the histories of the final and first passes.
 """
 
 from __future__ import annotations

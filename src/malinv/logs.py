@@ -15,9 +15,8 @@ squares on the burn. Why not the samples themselves, raw or smoothed:
 - the ramp is kept as the missile file gives it (no filter delays it).
 
 The noise is not forgotten: the curve's parameters come with their covariance (from the
-load cell's residual scatter, at least the noise :func:`thrust_noise` estimates from the
-column's second differences), and the fit adds their effect to its own covariance,
-propagated through the track's sensitivities to them (``malinv.fitting``).
+load cell's scatter about the curve), and the fit adds their effect to its own
+covariance, propagated through the track's sensitivities to them (``malinv.fitting``).
 
 The ignition time is the log's trigger (``# ignition_time:``) when given, else the
 fitted onset ``t0``; the mass-property tables (which the load cell does not measure)
@@ -248,7 +247,7 @@ def fit_curve(
     sol = lsq.solve(residual, residual_and_jacobian, x0, lower, upper, max_iterations=60)
     dof = max(len(v) - len(x0), 1)
     noise = thrust_noise(channel)
-    sigma2 = max(float(sol.residual @ sol.residual) / dof, noise**2)
+    sigma2 = float(sol.residual @ sol.residual) / dof  # the scatter about the curve
     covariance = sigma2 * np.linalg.pinv(sol.jacobian.T @ sol.jacobian)
     k, stretch = float(sol.x[0]), float(sol.x[1])
     onset = float(sol.x[2]) if onset_free else float(ignition_time)

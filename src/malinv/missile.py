@@ -58,7 +58,17 @@ class Table:
 
     def __call__(self, tau_s: np.ndarray | float) -> np.ndarray:
         """Right-continuous values at table times ``tau_s``."""
-        return np.array([self.limits(float(s))[1] for s in np.atleast_1d(tau_s)])
+        tau = np.atleast_1d(np.asarray(tau_s, dtype=float))
+        t, v = self.time_s, self.value
+        i = np.searchsorted(t, tau, side="right")
+        out = np.zeros(len(tau))
+        if self.hold:
+            out[i == 0], out[i == len(t)] = v[0], v[-1]
+        inside = (i > 0) & (i < len(t))
+        j = i[inside]
+        t0, t1, v0, v1 = t[j - 1], t[j], v[j - 1], v[j]
+        out[inside] = v0 + (v1 - v0) * (tau[inside] - t0) / (t1 - t0)
+        return out
 
 
 @dataclass(frozen=True)
