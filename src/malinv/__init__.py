@@ -11,6 +11,8 @@ The public API (imported on first use, so that a command loads only what it need
   with uncertainty, detection and goodness of fit;
 - :func:`filter`, :class:`FilterResult`, :class:`FilterOptions`: the unscented Kalman
   filter over a track or test-stand log, with its history;
+- :func:`fit_many`, :class:`BatchResult`: many tracks, in input order, serially, on
+  local processes or on Dask, resumable;
 - :class:`InputError`, :class:`ComputationError`, :class:`MalinvWarning`: bad input
   (file and field or line named), no answer, and malinv's own caveats.
 """
@@ -32,6 +34,8 @@ _EXPORTS = {
     "FilterOptions": "filtering",
     "FilterResult": "filtering",
     "filter": "filtering",
+    "BatchResult": "batch",
+    "fit_many": "batch",
     "Missile": "missile",
     "load_missile": "missile",
     "read_eng": "missile",

@@ -236,6 +236,24 @@ def build_parser() -> argparse.ArgumentParser:
     flt.add_argument(
         "--timeout", type=_positive, default=10.0, help="--follow: seconds without new data"
     )
+    bt = sub.add_parser("batch", help="estimate many tracks or logs: one CSV row each")
+    bt.add_argument("tracks", nargs="+", help="track or log CSVs, folders (their *.csv), globs")
+    bt.add_argument("-o", "--output", required=True, help="results CSV (one row per track)")
+    bt.add_argument("--estimator", choices=("fit", "filter"), default="fit")
+    bt.add_argument("--jobs", type=_jobs, default=1, help="local worker processes")
+    bt.add_argument("--scheduler", help="address of a running Dask scheduler (malinv[dask])")
+    bt.add_argument("--resume", action="store_true", help="skip the tracks already in -o")
+    bt.add_argument(
+        "--missile", help="bundled name or TOML path (default: each log's, else report-typical)"
+    )
+    bt.add_argument("--free", default="", help="extra free parameters, comma-separated")
+    bt.add_argument("--fix", default="", help="NAME=VALUE,... fixed parameters")
+    bt.add_argument("--loss", choices=("linear", "soft_l1", "huber"), default="linear")
+    _thrust_arg(bt)
+    bt.add_argument("--noise", type=_positive, help="the camera's noise sigma, track length unit")
+    bt.add_argument("--spin-range", help="LO:HI rev/s to search")
+    bt.add_argument("--inertia-rates", action="store_true", help="include dI/dt terms (eqs. 14-16)")
+    _units_arg(bt)
     v = sub.add_parser("validate", help="Appendix II checks against exact solutions")
     v.add_argument("--json", action="store_true")
 
@@ -457,6 +475,56 @@ def _cmd_filter(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_batch(args: argparse.Namespace) -> int:
+    from .batch import expand_inputs, fit_many
+    from .fileio import check_targets
+
+    kwargs = _fit_arguments(args)
+    tracks = expand_inputs(args.tracks, exclude=(args.output,))
+    check_targets([args.output], [*tracks, *([args.missile] if args.missile else [])])
+    executor, client = None, None
+    if args.scheduler:
+        try:
+            from distributed import Client
+        except ImportError:
+            raise InputError(
+                "command line", "--scheduler", "needs Dask: pip install 'malinv[dask]'"
+            ) from None
+        try:
+            client = Client(args.scheduler, timeout="10s")
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise InputError(
+                "command line", "--scheduler", f"cannot reach {args.scheduler}: {exc}"
+            ) from None
+        executor = client.get_executor()
+    try:
+        result = fit_many(
+            tracks, loss=args.loss, estimator=args.estimator, units=args.units,
+            inertia_rate_terms=args.inertia_rates, workers=args.jobs, executor=executor,
+            progress=True if sys.stderr.isatty() else None, output=args.output,
+            resume=args.resume, **kwargs,
+        )  # fmt: skip
+    finally:
+        if client is not None:
+            client.close()
+    failed = len(result.failed)
+    print(f"{len(result.rows)} tracks: {len(result.ok)} ok, {failed} failed; rows in {args.output}")
+    for row in result.failed:
+        where = "" if row["error"].startswith(row["track"]) else f"{row['track']}: "
+        print(f"malinv: failed: {where}{row['error']}", file=sys.stderr)
+    return 1 if failed else 0
+
+
+def _jobs(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if not 1 <= value <= 1024:
+        raise argparse.ArgumentTypeError(f"{value} is not between 1 and 1024")
+    return value
+
+
 def _cmd_validate(args: argparse.Namespace) -> int:
     from .validation import format_table, validate
 
@@ -502,6 +570,7 @@ COMMANDS = {
     "simulate": _cmd_simulate,
     "fit": _cmd_fit,
     "filter": _cmd_filter,
+    "batch": _cmd_batch,
     "validate": _cmd_validate,
     "listing": _cmd_listing,
     "curves": _cmd_curves,

@@ -29,6 +29,11 @@ class InputError(ValueError):
         location = f"{self.source}: {where}" if where else self.source
         super().__init__(f"{location}: {problem}")
 
+    def __reduce__(self):
+        # Rebuild from the three parts (the default would pass the message alone):
+        # an error must cross a process boundary intact, or a pool loses every result.
+        return (type(self), (self.source, self.where, self.problem))
+
 
 class IncompleteTrack(InputError):
     """A track with no header yet, or too few samples: a file still being written may

@@ -27,18 +27,37 @@ DEFAULT_FRICTION_RATE_RAD_S = 0.01
 MAX_MAGNITUDE = 1e30  # no missile quantity is larger in any unit
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Table:
-    """A piecewise-linear function of time.
+    """A piecewise-linear function of time: an immutable value.
 
     ``time_s`` increases; a time may appear twice in a row to mark a step (the value
     jumps there). Outside the table the end values are held (``hold=True``) or the
-    function is zero (``hold=False``, as for thrust).
+    function is zero (``hold=False``, as for thrust). The arrays are read-only copies,
+    and tables compare and hash by their contents.
     """
 
     time_s: np.ndarray
     value: np.ndarray
     hold: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("time_s", "value"):
+            array = np.array(getattr(self, name), dtype=float)  # a copy, never a view
+            array.flags.writeable = False
+            object.__setattr__(self, name, array)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Table):
+            return NotImplemented
+        return (
+            self.hold == other.hold
+            and np.array_equal(self.time_s, other.time_s)
+            and np.array_equal(self.value, other.value)
+        )
+
+    def __hash__(self) -> int:
+        return hash((self.time_s.tobytes(), self.value.tobytes(), self.hold))
 
     def limits(self, tau_s: float) -> tuple[float, float]:
         """Left and right limits of the function at table time ``tau_s``."""
@@ -73,7 +92,9 @@ class Table:
 
 @dataclass(frozen=True)
 class Missile:
-    """A test article on the stand, in SI units.
+    """A test article on the stand, in SI units: an immutable value (its tables are
+    read-only; missiles compare and hash by their contents, so one can be a key or be
+    sent once to each worker of a batch).
 
     Attributes
     ----------
