@@ -13,6 +13,8 @@ The public API (imported on first use, so that a command loads only what it need
   filter over a track or test-stand log, with its history;
 - :func:`fit_many`, :class:`BatchResult`: many tracks, in input order, serially, on
   local processes or on Dask, resumable;
+- :func:`design`, :func:`study`: plan a test (precision, error budget, excursion) and
+  check it by Monte Carlo;
 - :class:`InputError`, :class:`ComputationError`, :class:`MalinvWarning`: bad input
   (file and field or line named), no answer, and malinv's own caveats.
 """
@@ -35,6 +37,8 @@ _EXPORTS = {
     "FilterResult": "filtering",
     "filter": "filtering",
     "BatchResult": "batch",
+    "design": "planning",
+    "study": "studies",
     "fit_many": "batch",
     "Missile": "missile",
     "load_missile": "missile",

@@ -254,6 +254,45 @@ def build_parser() -> argparse.ArgumentParser:
     bt.add_argument("--spin-range", help="LO:HI rev/s to search")
     bt.add_argument("--inertia-rates", action="store_true", help="include dI/dt terms (eqs. 14-16)")
     _units_arg(bt)
+    dg = sub.add_parser("design", help="plan a test: precision, error budget, excursion")
+    dg.add_argument("--missile", default="report-typical", help="bundled name or TOML path")
+    dg.add_argument(
+        "--spin", default="0", help="rev/s: a value, a list A,B,C or a range LO:HI:STEP"
+    )
+    dg.add_argument("--rate", default="1000", help="frame rate(s), Hz")
+    dg.add_argument("--duration", default="1.2", help="track duration(s), s")
+    dg.add_argument("--noise", type=_positive, default=0.02, help="camera noise sigma, in")
+    dg.add_argument("--alpha", default="0.001", help="expected alpha(s), rad")
+    dg.add_argument("--phase", type=_finite, default=0.0, help="thrust phase, rad")
+    dg.add_argument(
+        "--ring-radius", type=_positive, help="the stand's ring radius at the nozzle, in"
+    )
+    dg.add_argument("--free", default="", help="extra free parameters, comma-separated")
+    dg.add_argument(
+        "--budget", default="", help="NAME=SIZE,... budget sizes (docs/design-a-test.md)"
+    )
+    dg.add_argument("--budget-at", help="spins for the budget and the verdict (default: all)")
+    _units_arg(dg)
+    dg.add_argument("--json", action="store_true", help="print the result as JSON")
+    dg.add_argument("-o", "--output", help="write the JSON result here")
+    dg.add_argument("--plot", help="the bound against spin and the budget's bars (PNG)")
+    st = sub.add_parser("study", help="Monte Carlo of the estimators at design points")
+    st.add_argument("--missile", default="report-typical", help="bundled name or TOML path")
+    st.add_argument("--spin", default="5.3", help="rev/s: a value, a list or a range LO:HI:STEP")
+    st.add_argument("--alpha", type=_finite, default=3e-3, help="true alpha, rad")
+    st.add_argument("--phase", type=_finite, default=0.7, help="true thrust phase, rad")
+    st.add_argument("--rate", type=_positive, default=1000.0, help="frame rate, Hz")
+    st.add_argument("--duration", type=_positive, default=1.2, help="track duration, s")
+    st.add_argument("--noise", type=_positive, default=0.02, help="camera noise sigma, in")
+    st.add_argument("--runs", type=_jobs, default=200, help="tracks per design point")
+    st.add_argument("--seed", type=_seed, default=20261216, help="the noise's seed")
+    st.add_argument("--estimator", choices=("fit", "filter", "both"), default="fit")
+    st.add_argument("--free", default="", help="extra free parameters, comma-separated")
+    st.add_argument("--perturb", default="", help="NAME=SIZE,... budget terms in the truth only")
+    st.add_argument("--jobs", type=_jobs, default=1, help="local worker processes")
+    st.add_argument("--scheduler", help="address of a running Dask scheduler (malinv[dask])")
+    st.add_argument("--json", action="store_true", help="print the result as JSON")
+    st.add_argument("-o", "--output", help="write the JSON result here")
     v = sub.add_parser("validate", help="Appendix II checks against exact solutions")
     v.add_argument("--json", action="store_true")
 
@@ -482,21 +521,7 @@ def _cmd_batch(args: argparse.Namespace) -> int:
     kwargs = _fit_arguments(args)
     tracks = expand_inputs(args.tracks, exclude=(args.output,))
     check_targets([args.output], [*tracks, *([args.missile] if args.missile else [])])
-    executor, client = None, None
-    if args.scheduler:
-        try:
-            from distributed import Client
-        except ImportError:
-            raise InputError(
-                "command line", "--scheduler", "needs Dask: pip install 'malinv[dask]'"
-            ) from None
-        try:
-            client = Client(args.scheduler, timeout="10s")
-        except (OSError, TimeoutError, ValueError) as exc:
-            raise InputError(
-                "command line", "--scheduler", f"cannot reach {args.scheduler}: {exc}"
-            ) from None
-        executor = client.get_executor()
+    client, executor = _executor(args.scheduler)
     try:
         result = fit_many(
             tracks, loss=args.loss, estimator=args.estimator, units=args.units,
@@ -513,6 +538,118 @@ def _cmd_batch(args: argparse.Namespace) -> int:
         where = "" if row["error"].startswith(row["track"]) else f"{row['track']}: "
         print(f"malinv: failed: {where}{row['error']}", file=sys.stderr)
     return 1 if failed else 0
+
+
+def parse_values(text: str, flag: str) -> list[float]:
+    """``V``, ``A,B,C`` or ``LO:HI:STEP`` (inclusive) as numbers."""
+    import numpy as np
+
+    try:
+        if ":" in text:
+            lo, hi, step = (float(v) for v in text.split(":"))
+            if not (step > 0 and hi >= lo and (hi - lo) / step <= 10_000):
+                raise ValueError
+            values = list(np.round(np.arange(lo, hi + step / 2, step), 12))
+        else:
+            values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise InputError(
+            "command line", flag, f"expected V, A,B,C or LO:HI:STEP, got {text!r}"
+        ) from None
+    if not values or not all(math.isfinite(v) for v in values):
+        raise InputError("command line", flag, f"expected finite numbers, got {text!r}")
+    return values
+
+
+def _executor(address: str | None):
+    """A Dask client and its executor for ``--scheduler``, or (None, None)."""
+    if not address:
+        return None, None
+    try:
+        from distributed import Client
+    except ImportError:
+        raise InputError(
+            "command line", "--scheduler", "needs Dask: pip install 'malinv[dask]'"
+        ) from None
+    try:
+        client = Client(address, timeout="10s")
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise InputError("command line", "--scheduler", f"cannot reach {address}: {exc}") from None
+    return client, client.get_executor()
+
+
+def _write_json_and_plot(args, text: str, plot_writer=None, inputs=()) -> None:
+    from .fileio import check_targets, write_all
+
+    writers = []
+    if args.output is not None:
+        writers.append((args.output, lambda tmp: tmp.write_text(text + "\n", encoding="utf-8")))
+    if plot_writer is not None:
+        writers.append((args.plot, plot_writer))
+    check_targets([t for t, _ in writers], inputs)
+    write_all(writers, inputs)
+
+
+def _cmd_design(args: argparse.Namespace) -> int:
+    from .planning import design, parse_sizes
+
+    if args.plot is not None:
+        plot_format(args.plot)
+    result = design(
+        args.missile,
+        spins=parse_values(args.spin, "--spin"),
+        rates_hz=parse_values(args.rate, "--rate"),
+        durations_s=parse_values(args.duration, "--duration"),
+        noise_in=args.noise,
+        alphas=parse_values(args.alpha, "--alpha"),
+        phase=args.phase,
+        ring_radius_in=args.ring_radius,
+        free=parse_names(args.free, "--free") if args.free else [],
+        sizes=parse_sizes(args.budget) if args.budget else None,
+        units=args.units,
+        budget_spins=parse_values(args.budget_at, "--budget-at") if args.budget_at else None,
+    )
+    text = dumps(result.to_dict())
+    writer = None
+    if args.plot is not None:
+        from .plots import design_figure_writer
+
+        writer = design_figure_writer(result, plot_format(args.plot))
+    _write_json_and_plot(args, text, writer, [args.missile])
+    print(text if args.json else result.report())
+    return 0
+
+
+def _cmd_study(args: argparse.Namespace) -> int:
+    from .planning import parse_sizes
+    from .studies import study
+
+    client, executor = _executor(args.scheduler)
+    try:
+        result = study(
+            args.missile,
+            spins=parse_values(args.spin, "--spin"),
+            alpha=args.alpha,
+            phase=args.phase,
+            rate_hz=args.rate,
+            duration_s=args.duration,
+            noise_in=args.noise,
+            runs=args.runs,
+            seed=args.seed,
+            estimator=args.estimator,
+            free=parse_names(args.free, "--free") if args.free else [],
+            perturb=parse_sizes(args.perturb, where="--perturb") if args.perturb else None,
+            workers=args.jobs,
+            executor=executor,
+            progress=True if sys.stderr.isatty() else None,
+        )
+    finally:
+        if client is not None:
+            client.close()
+    text = dumps(result.to_dict())
+    _write_json_and_plot(args, text, None, [args.missile])
+    print(text if args.json else result.report())
+    return 0
 
 
 def _jobs(text: str) -> int:
@@ -571,6 +708,8 @@ COMMANDS = {
     "fit": _cmd_fit,
     "filter": _cmd_filter,
     "batch": _cmd_batch,
+    "design": _cmd_design,
+    "study": _cmd_study,
     "validate": _cmd_validate,
     "listing": _cmd_listing,
     "curves": _cmd_curves,

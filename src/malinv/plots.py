@@ -127,3 +127,70 @@ def filter_figure_writer(result, fit=None, fmt: str = "png"):
         f"{alpha.value * 1e3:.4g} mrad, mean NIS {r.mean_nis:.3f})"
     )
     return lambda tmp: fig.savefig(tmp, format=fmt, dpi=110)
+
+
+def design_figure_writer(result, fmt: str = "png"):
+    """A function that saves the design figure to the path it is given: the bound on
+    alpha against spin (one line per frame rate and duration, at the first alpha) and
+    the error budget of the first spin as bars, the camera's bound among them."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    r = result
+    fig = Figure(figsize=(11, 4.6), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax_crb, ax_budget = fig.subplots(1, 2, width_ratios=[1.0, 1.15])
+    first_alpha = r.precision[0]["alpha"]
+    groups: dict[tuple[float, float], list] = {}
+    for p in r.precision:
+        if p["alpha"] == first_alpha:
+            groups.setdefault((p["rate_hz"], p["duration_s"]), []).append(p)
+    for (rate, duration), rows in groups.items():
+        rows = sorted(rows, key=lambda p: p["spin"])
+        spins = [p["spin"] for p in rows]
+        ax_crb.semilogy(spins, [p["crb"]["alpha"] * 1e6 for p in rows], "o-", ms=3,
+                        label=f"{rate:g} Hz, {duration:g} s")  # fmt: skip
+    ax_crb.set_xlabel("initial spin [rev/s]")
+    ax_crb.set_ylabel("bound on alpha [urad]")
+    ax_crb.set_title(f"Precision at alpha = {first_alpha * 1e3:g} mrad, noise {r.noise_in:g} in")
+    ax_crb.grid(True, which="both", alpha=0.3)
+    ax_crb.legend(fontsize=8)
+
+    spin = next(iter(r.budget))
+    lines = r.budget[spin]
+    crb = next(p["crb"]["alpha"] for p in r.precision if p["spin"] == spin)
+    labels = ["camera noise (bound)"] + [b.term.replace("_", " ") for b in lines]
+    values = [crb * 1e6] + [abs(b.bias["alpha"]) * 1e6 for b in lines]
+    colors = ["C2"] + ["C0" if b.bias["alpha"] >= 0 else "C3" for b in lines]
+    y = np.arange(len(labels))[::-1]
+    top = max(values)
+    floor = 1e-4 * top  # smaller terms are negligible: drawn at the axis, labelled so
+    labels = [
+        lab if v >= floor else f"{lab} (< {floor:.2g})"
+        for lab, v in zip(labels, values, strict=True)
+    ]
+    hatches = [""] + ["//" if b.shows else "" for b in lines]
+    bars = ax_budget.barh(y, [max(v, floor) for v in values], color=colors)
+    for bar, hatch in zip(bars, hatches, strict=True):
+        bar.set_hatch(hatch)
+    ax_budget.set_yticks(y, labels, fontsize=8)
+    ax_budget.set_xscale("log")
+    ax_budget.set_xlim(floor, 3 * top)
+    ax_budget.set_xlabel("|bias of alpha| [urad] (the camera: its bound)")
+    ax_budget.set_title(f"Error budget at {spin:g} rev/s")
+    ax_budget.grid(True, axis="x", which="both", alpha=0.3)
+    from matplotlib.patches import Patch
+
+    handles = [
+        Patch(color="C2", label="camera noise (bound)"),
+        Patch(color="C0", label="bias, alpha read high"),
+        Patch(color="C3", label="bias, alpha read low"),
+        Patch(facecolor="white", edgecolor="0.3", hatch="//", label="shows in the goodness of fit"),
+    ]
+    ax_budget.legend(handles=handles, fontsize=8, loc="upper center",
+                     bbox_to_anchor=(0.5, -0.14), ncol=2)  # fmt: skip
+    import textwrap
+
+    title = textwrap.fill(f"malinv design: {r.missile}. {r.verdict[spin]['text']}", 140)
+    fig.suptitle(title, fontsize=9)
+    return lambda tmp: fig.savefig(tmp, format=fmt, dpi=110)

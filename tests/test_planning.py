@@ -1,0 +1,198 @@
+"""malinv design and malinv study: the bound, the budget against exact answers and the
+Monte Carlo, the verdict, the excursion, bad input."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import malinv
+from malinv.cli import main
+from malinv.fitting import cramer_rao
+from malinv.planning import BUDGET, Setting, design
+from malinv.studies import study
+from malinv.units import INCH_M
+
+MISSILES = Path(__file__).parents[1] / "src" / "malinv" / "missiles"
+
+
+@pytest.fixture(scope="module")
+def plan():
+    return design("report-typical", spins=[0, 2, 5, 10, 15], alphas=[1e-3], noise_in=0.02)
+
+
+def test_no_spin_is_most_precise_as_the_report_concluded(plan):
+    bound = {p["spin"]: p["crb"]["alpha"] for p in plan.precision}
+    assert min(bound, key=bound.get) == 0
+    assert all(bound[a] < bound[b] for a, b in zip([0, 2, 5, 10], [2, 5, 10, 15], strict=True))
+    # The issue's scale: about 2e-8 rad at 0 rev/s and 4e-6 rad at 15 rev/s.
+    assert 1.5e-8 < bound[0] < 3e-8 and 3e-6 < bound[15] < 5e-6
+
+
+def test_the_precision_is_the_fits_cramer_rao_bound(plan):
+    p = next(p for p in plan.precision if p["spin"] == 5)
+    s = Setting(5.0, 1000.0, 1.2, 1e-3)
+    want = cramer_rao(s.times(), s.values(), 0.02 * INCH_M, "report-typical")
+    assert p["crb"] == want
+
+
+def _bias(plan, spin, term):
+    return next(b for b in plan.budget[spin] if b.term == term).bias
+
+
+def test_a_one_percent_thrust_error_reads_alpha_two_percent_high(plan):
+    for spin in (0, 5, 15):
+        b = _bias(plan, spin, "thrust_level")
+        # alpha T^2 is what the track sees (the report's law): 1.01^2 - 1 = 2.01%.
+        assert b["alpha"] / 1e-3 == pytest.approx(1.01**2 - 1, rel=0.01)
+
+
+def test_a_turned_camera_moves_the_phase_by_its_angle_and_nothing_else(plan):
+    for spin in (0, 5):
+        b = _bias(plan, spin, "camera_rotation")
+        assert b["phase"] == pytest.approx(math.radians(1.0), rel=1e-6)
+        assert abs(b["alpha"]) < 1e-12 and abs(b["spin"]) < 1e-9
+
+
+def test_a_camera_scale_error_scales_alpha(plan):
+    assert _bias(plan, 5, "camera_scale")["alpha"] / 1e-3 == pytest.approx(0.005, rel=0.02)
+
+
+def test_the_roll_inertia_does_not_matter_without_spin(plan):
+    assert _bias(plan, 0, "roll_inertia") == {"alpha": 0.0, "phase": 0.0, "spin": 0.0}
+
+
+def test_the_budget_is_where_a_full_fit_lands():
+    """The local fit from the truth is the global optimum of the perturbed track."""
+    from malinv.planning import perturbed
+
+    m = malinv.load_missile("report-typical")
+    plan = design(m, spins=[5.3], alphas=[3e-3], phase=0.7)
+    true_missile, _, _ = perturbed(m, "transverse_inertia", 0.01)
+    run = malinv.simulate(true_missile, 3e-3, 0.7, 5.3)
+    full = malinv.fit(run.to_track(), missile=m)
+    bias = _bias(plan, 5.3, "transverse_inertia")
+    assert full.value("alpha") - 3e-3 == pytest.approx(bias["alpha"], rel=1e-4, abs=1e-12)
+    assert full.value("spin") - 5.3 == pytest.approx(bias["spin"], rel=1e-4, abs=1e-10)
+
+
+def test_the_verdict_names_the_dominant_term():
+    quiet = design(spins=[0], alphas=[1e-3], noise_in=0.02)
+    assert quiet.verdict[0]["dominant"] == "thrust_level"
+    assert quiet.verdict[0]["text"].startswith("thrust-limited: thrust level gives")
+    noisy = design(spins=[15], alphas=[1e-3], noise_in=2.0, sizes={"cg_offset": 0.0})
+    assert noisy.verdict[15]["dominant"] == "camera noise"
+    assert noisy.verdict[15]["text"].startswith("camera-limited")
+    crb = noisy.precision[0]["crb"]["alpha"]
+    terms = [crb] + [abs(b.bias["alpha"]) for b in noisy.budget[15]]
+    assert noisy.verdict[15]["total_alpha"] == pytest.approx(math.sqrt(sum(v * v for v in terms)))
+
+
+def test_the_excursion_is_the_simulated_tracks_and_the_ring_is_checked():
+    plan = design(spins=[3.0, 12.0], alphas=[1e-3, 3e-3], ring_radius_in=6.0)
+    for spin in (3.0, 12.0):
+        run = malinv.simulate("report-typical", 3e-3, 0.0, spin)
+        radius = np.hypot(run.x, run.y) / INCH_M
+        e = plan.excursion[spin]
+        assert e["max_excursion_in"] == pytest.approx(radius.max(), rel=1e-12)
+        assert e["max_nutation_rad"] == pytest.approx(run.theta.max(), rel=1e-12)
+        hit = run.t[np.argmax(radius >= 6.0)] if (radius >= 6.0).any() else None
+        assert e["hits_ring_at_s"] == hit
+    assert plan.excursion[3.0]["hits_ring_at_s"] is not None
+    assert plan.excursion[12.0]["clearance_in"] > 0
+    assert "hits the 6 in ring" in plan.verdict[3.0]["text"]
+
+
+def test_design_runs_on_a_users_missile_file(tmp_path):
+    text = (MISSILES / "report-typical.toml").read_text()
+    path = tmp_path / "mine.toml"
+    path.write_text(text.replace('name = "report-typical"', 'name = "mine"'))
+    plan = design(str(path), spins=[5.0])
+    assert plan.missile == "mine" and len(plan.budget[5.0]) == len(BUDGET)
+
+
+def test_the_command_line_writes_json_and_a_plot(tmp_path, capsys):
+    out, png = tmp_path / "d.json", tmp_path / "d.png"
+    code = main(["design", "--spin", "0:10:5", "--rate", "500,1000", "--alpha", "0.001",
+                 "--ring-radius", "6", "-o", str(out), "--plot", str(png)])  # fmt: skip
+    assert code == 0
+    text = capsys.readouterr().out
+    assert "Error budget at 5 rev/s" in text and "verdict:" in text
+    data = json.loads(out.read_text())
+    assert len(data["precision"]) == 6 and [b["spin"] for b in data["budget"]] == [0, 5, 10]
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["design", "--spin", "a:b"], "--spin: expected V, A,B,C or LO:HI:STEP"),
+        (["design", "--budget", "bogus=1"], "--budget: expected NAME=SIZE"),
+        (["design", "--budget", "thrust_level=-1"], "the size must be >= 0"),
+        (["design", "--alpha", "5"], "alpha: 5 is outside 0 to 0.2"),
+        (["design", "--rate", "1e9"], "rate: 1e+09 is outside"),
+        (["design", "--missile", "nowhere.toml"], "nowhere.toml"),
+        (["study", "--runs", "1"], "runs: expected a whole number from 2"),
+        (["study", "--perturb", "thrust=0.01"], "--perturb: expected NAME=SIZE"),
+        (["study", "--scheduler", "tcp://127.0.0.1:1"], "--scheduler: cannot reach"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(argv, needle, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert needle in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_a_study_is_reproducible():
+    a = study(spins=[5.3], runs=6, seed=3)
+    b = study(spins=[5.3], runs=6, seed=3)
+    c = study(spins=[5.3], runs=6, seed=4)
+    assert a.lines == b.lines and a.lines != c.lines
+
+
+def test_the_thrust_budget_agrees_with_the_monte_carlo():
+    plan = design(spins=[5.3], alphas=[3e-3], phase=0.7)
+    mc = study(spins=[5.3], alpha=3e-3, phase=0.7, runs=40, perturb={"thrust_level": 0.01})
+    budget = _bias(plan, 5.3, "thrust_level")["alpha"]
+    line = mc.line(5.3, "alpha")
+    assert budget > 0 and line.bias > 0
+    assert abs(line.bias - budget) < 4 * line.bias_se, (line.bias, budget, line.bias_se)
+    assert line.coverage < 0.05  # a 2% bias is ~100 standard errors: the intervals miss
+
+
+@pytest.mark.slow
+def test_the_bound_matches_the_monte_carlo_scatter():
+    mc = study(spins=[0.0, 5.3], alpha=3e-3, phase=0.7, runs=300, workers=2)
+    for spin in (0.0, 5.3):
+        for name in ("alpha", "phase", "spin"):
+            line = mc.line(spin, name)
+            assert 0.9 < line.ratio < 1.1, (spin, name, line.ratio)
+            assert abs(line.bias) < 4 * line.bias_se
+            assert 0.92 < line.coverage < 0.98, (spin, name, line.coverage)
+        assert mc.line(spin, "alpha").detected == 1.0
+
+
+@pytest.mark.slow
+def test_the_filter_in_a_study_matches_the_fit():
+    mc = study(spins=[5.3], runs=60, estimator="both", workers=2)
+    for name in ("alpha", "phase", "spin"):
+        f, k = mc.line(5.3, name, "fit"), mc.line(5.3, name, "filter")
+        assert abs(k.bias - f.bias) < 0.1 * f.sd and abs(k.sd / f.sd - 1) < 0.05
+
+
+@pytest.mark.parametrize("size, shows", [(0.001, False), (0.002, True)])
+def test_a_term_that_shows_is_the_one_the_goodness_of_fit_flags(size, shows):
+    from malinv.planning import perturbed
+
+    m = malinv.load_missile("report-typical")
+    plan = design(m, spins=[7.5], sizes={"thrust_timing": size})
+    line = next(b for b in plan.budget[7.5] if b.term == "thrust_timing")
+    assert line.shows is shows
+    run = malinv.simulate(perturbed(m, "thrust_timing", size)[0], 1e-3, 0.0, 7.5)
+    flagged = [not malinv.fit(run.to_track(0.02, seed), missile=m).measurement
+               for seed in range(5)]  # fmt: skip
+    assert all(flagged) if shows else not any(flagged)
