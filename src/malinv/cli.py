@@ -163,6 +163,27 @@ def _thrust_arg(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _estimator_args(p: argparse.ArgumentParser, loss: bool) -> None:
+    """The options every estimator takes (``fit``, ``filter``, ``batch``)."""
+    p.add_argument(
+        "--missile", help="bundled name or TOML path (default: the log's, else report-typical)"
+    )
+    p.add_argument("--free", default="", help="extra free parameters, comma-separated")
+    p.add_argument("--fix", default="", help="NAME=VALUE,... fixed parameters")
+    if loss:
+        p.add_argument("--loss", choices=("linear", "soft_l1", "huber"), default="linear")
+    _thrust_arg(p)
+    p.add_argument(
+        "--noise",
+        type=_positive,
+        help="the camera's noise sigma, track length unit (warns if the residuals are larger)",
+    )
+    p.add_argument(
+        "--spin-range",
+        help="LO:HI rev/s to search (default -50:50); the stand's set spin tightens detection",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (flags as in CONVENTIONS.md)."""
     from . import __version__
@@ -189,22 +210,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     f = sub.add_parser("fit", help="estimate alpha, phase and spin from a track CSV")
     f.add_argument("track", help="track CSV or test-stand log")
-    f.add_argument(
-        "--missile", help="bundled name or TOML path (default: the log's, else report-typical)"
-    )
-    f.add_argument("--free", default="", help="extra free parameters, comma-separated")
-    f.add_argument("--fix", default="", help="NAME=VALUE,... fixed parameters")
-    f.add_argument("--loss", choices=("linear", "soft_l1", "huber"), default="linear")
-    _thrust_arg(f)
-    f.add_argument(
-        "--noise",
-        type=_positive,
-        help="the camera's noise sigma, track length unit (warns if the residuals are larger)",
-    )
-    f.add_argument(
-        "--spin-range",
-        help="LO:HI rev/s to search (default -50:50); the stand's set spin tightens detection",
-    )
+    _estimator_args(f, loss=True)
     f.add_argument("--inertia-rates", action="store_true", help="include dI/dt terms (eqs. 14-16)")
     _units_arg(f)
     f.add_argument("--json", action="store_true", help="print the result as JSON")
@@ -215,14 +221,7 @@ def build_parser() -> argparse.ArgumentParser:
         "filter", help="replay a track or test-stand log through the unscented Kalman filter"
     )
     flt.add_argument("log", help="test-stand log or track CSV")
-    flt.add_argument(
-        "--missile", help="bundled name or TOML path (default: the log's, else report-typical)"
-    )
-    flt.add_argument("--free", default="", help="extra free parameters, comma-separated")
-    flt.add_argument("--fix", default="", help="NAME=VALUE,... fixed parameters")
-    _thrust_arg(flt)
-    flt.add_argument("--noise", type=_positive, help="the camera's noise sigma, track length unit")
-    flt.add_argument("--spin-range", help="LO:HI rev/s the start's scan searches")
+    _estimator_args(flt, loss=False)
     flt.add_argument("--history", help="write the estimate after each sample here (CSV)")
     flt.add_argument("--json", action="store_true", help="print the result as JSON")
     flt.add_argument("-o", "--output", help="write the JSON result here")
@@ -243,15 +242,7 @@ def build_parser() -> argparse.ArgumentParser:
     bt.add_argument("--jobs", type=_jobs, default=1, help="local worker processes")
     bt.add_argument("--scheduler", help="address of a running Dask scheduler (malinv[dask])")
     bt.add_argument("--resume", action="store_true", help="skip the tracks already in -o")
-    bt.add_argument(
-        "--missile", help="bundled name or TOML path (default: each log's, else report-typical)"
-    )
-    bt.add_argument("--free", default="", help="extra free parameters, comma-separated")
-    bt.add_argument("--fix", default="", help="NAME=VALUE,... fixed parameters")
-    bt.add_argument("--loss", choices=("linear", "soft_l1", "huber"), default="linear")
-    _thrust_arg(bt)
-    bt.add_argument("--noise", type=_positive, help="the camera's noise sigma, track length unit")
-    bt.add_argument("--spin-range", help="LO:HI rev/s to search")
+    _estimator_args(bt, loss=True)
     bt.add_argument("--inertia-rates", action="store_true", help="include dI/dt terms (eqs. 14-16)")
     _units_arg(bt)
     dg = sub.add_parser("design", help="plan a test: precision, error budget, excursion")
