@@ -46,6 +46,7 @@ HEAD = ("track", "status", "error")
 TAIL = ("noise_sigma", "converged", "detected", "seconds", "warnings", "key")
 COLUMNS = HEAD + tuple(c for name in PARAMETERS for c in (name, f"{name}_stderr")) + TAIL
 IN_FLIGHT_PER_WORKER = 4
+OUTSIDE_CAPACITY = 64  # workers assumed behind an outside executor (Dask)
 
 
 @dataclass(frozen=True)
@@ -533,8 +534,8 @@ def _parallel(items, keys, todo, settings, workers, executor, per_task, finished
         context = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
         executor = cf.ProcessPoolExecutor(workers, mp_context=context, initializer=_worker_init)
         capacity = workers
-    else:
-        capacity = max(workers, 2)
+    else:  # an outside executor's size is unknown: keep a cluster's worth in flight
+        capacity = max(workers, OUTSIDE_CAPACITY)
     chunks = [todo[k : k + max(1, per_task)] for k in range(0, len(todo), max(1, per_task))]
     pending: dict[cf.Future, list[int]] = {}
     queue = iter(chunks)

@@ -66,7 +66,6 @@ NOISE_ITERATIONS = 3  # second passes at most, until the noise they assume is th
 NOISE_TOLERANCE = 0.02
 MAX_REPEATS = 3  # first passes re-run from their own end while inconsistent
 FIRST_PASS_STRIDE = 2  # the first pass only finds the neighbourhood: every other sample
-PARAMETER_STATES = ("w_z", "a", "b", *ukf.EXTRAS)
 
 
 @dataclass(frozen=True)

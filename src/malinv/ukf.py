@@ -33,7 +33,6 @@ from .simulation import Setup, advance
 ATTITUDE = ("e_x", "e_y", "e_z")
 RATES = ("w_x", "w_y", "w_z")
 EXTRAS = ("ignition_time", "thrust_scale", "offset_x", "offset_y")
-CARRIED = ("spin",)  # the initial spin (rev/s), carried where the roll rate is not constant
 N_CORE = 8  # attitude error, rates, a, b
 
 
