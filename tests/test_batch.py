@@ -196,7 +196,7 @@ def test_ctrl_c_keeps_the_finished_rows(lot, tmp_path):
 
 
 def test_a_batch_killed_with_sigkill_and_resumed_is_an_uninterrupted_run(tmp_path):
-    lot = _lot(tmp_path / "lot", 14, bad=(6,))
+    lot = _lot(tmp_path / "lot", 24, bad=(6,))
     whole, out = tmp_path / "whole.csv", tmp_path / "killed.csv"
     subprocess.run([*EXE, "batch", str(tmp_path / "lot"), "-o", str(whole)], check=False)
     proc = subprocess.Popen([*EXE, "batch", str(tmp_path / "lot"), "-o", str(out)])
@@ -208,7 +208,7 @@ def test_a_batch_killed_with_sigkill_and_resumed_is_an_uninterrupted_run(tmp_pat
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     done = _read(out)
-    assert 5 <= len(done) < 14, len(done)
+    assert 5 <= len(done) < 24, len(done)
     code = subprocess.run([*EXE, "batch", str(tmp_path / "lot"), "-o", str(out), "--resume"],
                           capture_output=True, text=True).returncode  # fmt: skip
     assert code == 1  # one malformed track
