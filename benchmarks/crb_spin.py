@@ -9,8 +9,8 @@ initial spins 0-20 rev/s, in consistent units and in the report's arithmetic
 spin known, ``sigma / |dxy/dalpha|``, which is the track's sensitivity to alpha, and
 the largest nutation and nozzle excursion of the noise-free track.
 
-The bound is a linearisation at the truth. A seeded Monte Carlo (full default
-:func:`malinv.fit` on noisy tracks, 2 workers) checks it at a few spins, including
+The bound is a linearisation at the truth. A seeded Monte Carlo (``malinv.study``:
+full default :func:`malinv.fit` on noisy tracks, 2 workers) checks it at a few spins, including
 0 rev/s, where the missile swings furthest: plain and robust (1.4826 MAD) standard
 deviations against the bound, and the number of fits that ended off the global minimum.
 The tables are printed in markdown and the figure written to
@@ -20,8 +20,6 @@ The tables are printed in markdown and the figure written to
 from __future__ import annotations
 
 import math
-import multiprocessing
-import os
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -32,7 +30,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from malinv import Track, fit
+from malinv import study
 from malinv.missile import load_missile
 from malinv.simulation import Setup, default_times, nozzle_track, simulate
 from malinv.units import INCH_M
@@ -49,9 +47,6 @@ CHECK_SPINS = (0.0, 5.0, 15.0)
 N_CHECK = 200
 OFF_MINIMUM = 10.0
 WORKERS = 2
-SINGLE_THREAD = {
-    name: "1" for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
-}
 NAMES = ("alpha", "phase", "spin")
 UNIT = {"alpha": "rad", "phase": "rad", "spin": "rev/s"}
 FIGURE = Path(__file__).resolve().parent.parent / "docs" / "figures" / "crb_vs_spin.png"
@@ -114,54 +109,21 @@ def bound(units: str, spin: float) -> Bound:
     )
 
 
-def fit_one(task: tuple[int, int, int]) -> tuple[float, float, float]:
-    """Fit one noisy track (runs in a worker).
-
-    Parameters
-    ----------
-    task
-        (unit-system index, index into ``CHECK_SPINS``, track index); the noise comes
-        from ``default_rng([SEED, *task])``.
-
-    Returns
-    -------
-    tuple
-        Estimated alpha (rad), phase (rad), spin (rev/s).
-    """
-    u, s, _ = task
-    units, spin = UNIT_SYSTEMS[u], CHECK_SPINS[s]
-    t = default_times()
-    xy, _ = nozzle_track(_setup(units), ALPHA, PHASE, spin, t)
-    rng = np.random.default_rng([SEED, *task])
-    measured = xy + SIGMA_IN * INCH_M * rng.standard_normal(xy.shape)
-    result = fit(Track(t, measured[:, 0], measured[:, 1], "in"), missile=MISSILE, units=units)
-    return result.value("alpha"), result.value("phase"), result.value("spin")
-
-
 def monte_carlo() -> dict[tuple[str, float], np.ndarray]:
-    """Errors of (alpha, phase, spin) over ``N_CHECK`` fits at each of ``CHECK_SPINS``.
+    """Errors of (alpha, phase, spin) over ``N_CHECK`` fits at each of ``CHECK_SPINS``:
+    a call of :func:`malinv.study` per unit system (the same seed, so reproducible).
 
     Returns
     -------
     dict
         (units, spin) -> (N_CHECK, 3) estimate minus truth (phase wrapped to +-pi).
     """
-    os.environ.update(SINGLE_THREAD)  # read by the spawned workers as they import numpy
-    tasks = [
-        (u, s, k)
-        for u in range(len(UNIT_SYSTEMS))
-        for s in range(len(CHECK_SPINS))
-        for k in range(N_CHECK)
-    ]
-    with multiprocessing.get_context("spawn").Pool(WORKERS) as pool:
-        rows = np.array(pool.map(fit_one, tasks, chunksize=10))
     out = {}
     for u, units in enumerate(UNIT_SYSTEMS):
-        for s, spin in enumerate(CHECK_SPINS):
-            first = (u * len(CHECK_SPINS) + s) * N_CHECK
-            errors = rows[first : first + N_CHECK] - np.array([ALPHA, PHASE, spin])
-            errors[:, 1] = np.remainder(errors[:, 1] + math.pi, 2 * math.pi) - math.pi
-            out[units, spin] = errors
+        result = study(MISSILE, spins=CHECK_SPINS, alpha=ALPHA, phase=PHASE, noise_in=SIGMA_IN,
+                       runs=N_CHECK, seed=SEED + u, workers=WORKERS, units=units)  # fmt: skip
+        for spin in CHECK_SPINS:
+            out[units, spin] = result.errors[spin, "fit"]
     return out
 
 

@@ -34,6 +34,7 @@ from .track import Track
 from .units import INCH_M
 
 SEED = 20261216
+FAR = 10.0  # an error beyond this many bounds is off the optimum, not noise
 ESTIMATORS = ("fit", "filter", "both")
 
 
@@ -51,6 +52,11 @@ class Line:
         Mean error and its standard error.
     sd, crb
         Standard deviation of the estimates, and the Cramér-Rao bound at the truth.
+    robust_sd
+        1.4826 times the median absolute deviation of the estimates (insensitive to a
+        few runs off the global optimum).
+    far
+        Runs whose error exceeds ``FAR`` bounds.
     coverage
         Fraction of the runs whose 95% interval holds the truth.
     detected
@@ -67,6 +73,8 @@ class Line:
     bias_se: float
     sd: float
     crb: float
+    robust_sd: float
+    far: int
     coverage: float
     detected: float
     runs: int
@@ -80,11 +88,13 @@ class Line:
 
 @dataclass
 class StudyResult:
-    """The lines of a study, and its settings."""
+    """The lines of a study, its settings, and every run's errors
+    (``errors[spin, estimator]``: (runs, parameters), in ``settings["free"]`` order)."""
 
     missile: str
     settings: dict
     lines: list[Line] = field(default_factory=list)
+    errors: dict = field(default_factory=dict)
 
     def line(self, spin: float, parameter: str, estimator: str = "fit") -> Line:
         """The line of one design point, parameter and estimator."""
@@ -125,7 +135,7 @@ class StudyResult:
 
 def tracks_for(
     missile: Missile, setting: Setting, noise_in: float, runs: int, seed: int, point: int,
-    perturb: dict[str, float],
+    perturb: dict[str, float], units: str = "consistent",
 ) -> list[Track]:  # fmt: skip
     """The noisy tracks of one design point (the truth perturbed by ``perturb``)."""
     truth_missile, changes = missile, {}
@@ -136,7 +146,7 @@ def tracks_for(
         scale, rotation = scale * s, rotation + r
     t = setting.times()
     run = simulate(truth_missile, setting.alpha, setting.phase, setting.spin, t=t,
-                   ignition_time=changes.get("ignition_time", 0.0))  # fmt: skip
+                   ignition_time=changes.get("ignition_time", 0.0), units=units)  # fmt: skip
     c, s_ = math.cos(rotation), math.sin(rotation)
     x0 = scale * (c * run.x - s_ * run.y)
     y0 = scale * (s_ * run.x + c * run.y)
@@ -166,6 +176,7 @@ def study(
     workers: int = 1,
     executor=None,
     progress=None,
+    units: str = "consistent",
 ) -> StudyResult:
     """A Monte Carlo at each spin (see the module docstring).
 
@@ -185,6 +196,8 @@ def study(
         Budget terms (name to size, in the term's unit) applied to the truth only.
     workers, executor, progress
         As for :func:`malinv.fit_many`.
+    units
+        The model's arithmetic, for the truth and the fit.
     """
     from .batch import fit_many
     from .fitting import cramer_rao
@@ -207,20 +220,22 @@ def study(
     result = StudyResult(m.name, {
         "spins": spins, "alpha": alpha, "phase": phase, "rate_hz": rate_hz,
         "duration_s": duration_s, "noise_in": noise_in, "runs": runs, "seed": seed,
-        "estimator": estimator, "free": names, "perturb": perturb,
+        "estimator": estimator, "free": names, "perturb": perturb, "units": units,
     })  # fmt: skip
     kinds = ("fit", "filter") if estimator == "both" else (estimator,)
     for point, spin in enumerate(spins):
         setting = Setting(spin, rate_hz, duration_s, alpha, phase)
-        tracks = tracks_for(m, setting, noise_in, runs, seed, point, perturb)
+        tracks = tracks_for(m, setting, noise_in, runs, seed, point, perturb, units)
         truth = setting.values()
-        crb = cramer_rao(setting.times(), truth, noise_in * INCH_M, m, names)
+        crb = cramer_rao(setting.times(), truth, noise_in * INCH_M, m, names, units)
         for kind in kinds:
-            rows = fit_many(tracks, missile=m, free=free, estimator=kind, workers=workers,
-                            executor=executor, progress=progress).to_records()  # fmt: skip
+            batch = fit_many(tracks, missile=m, free=free, estimator=kind, workers=workers,
+                             executor=executor, progress=progress, units=units)  # fmt: skip
+            rows = batch.to_records()
             ok = [r for r in rows if r["status"] == "ok"]
             dof = 2 * len(setting.times()) - len(names)
             q = t_quantile(dof)
+            table = []
             for name in names:
                 err = np.array([r[name] - truth[name] for r in ok], dtype=float)
                 if name == "phase":
@@ -228,14 +243,17 @@ def study(
                 se = np.array([np.nan if r[f"{name}_stderr"] is None else r[f"{name}_stderr"]
                                for r in ok], dtype=float)  # fmt: skip
                 n = len(err)
+                table.append(err)
+                mad = float(np.median(np.abs(err - np.median(err)))) if n else math.nan
                 result.lines.append(Line(
                     spin, kind, name, truth[name],
                     float(np.mean(err)) if n else math.nan,
                     float(np.std(err, ddof=1) / math.sqrt(n)) if n > 1 else math.nan,
                     float(np.std(err, ddof=1)) if n > 1 else math.nan,
-                    crb[name],
+                    crb[name], 1.4826 * mad, int(np.sum(np.abs(err) > FAR * crb[name])),
                     float(np.mean(np.abs(err) <= q * se)) if n else math.nan,
                     float(np.mean([bool(r["detected"]) for r in ok])) if n else math.nan,
                     n, len(rows) - n,
                 ))  # fmt: skip
+            result.errors[spin, kind] = np.stack(table, axis=1)
     return result
