@@ -138,6 +138,13 @@ def test_an_existing_output_needs_resume(lot, tmp_path, capsys):
     assert out.read_text() == "keep me\n"
     assert main(["batch", str(lot[0]), "-o", str(out), "--resume"]) == 2  # not a results file
     assert out.read_text() == "keep me\n"
+    capsys.readouterr()
+    older = ",".join(batch.COLUMNS[: -len(batch.HAC)]) + "\n"  # before the Newey-West columns
+    out.write_text(older)
+    assert main(["batch", str(lot[0]), "-o", str(out), "--resume"]) == 2
+    err = capsys.readouterr().err
+    assert "line 1: has the columns of another malinv version" in err and err.count("\n") == 1
+    assert out.read_text() == older
 
 
 def test_the_output_is_never_an_input(lot, tmp_path, capsys):

@@ -44,7 +44,8 @@ from .parameters import PARAMETERS
 ESTIMATORS = ("fit", "filter")
 HEAD = ("track", "status", "error")
 TAIL = ("noise_sigma", "converged", "detected", "seconds", "warnings", "key")
-COLUMNS = HEAD + tuple(c for name in PARAMETERS for c in (name, f"{name}_stderr")) + TAIL
+HAC = tuple(f"{name}_stderr_hac" for name in PARAMETERS)  # Newey-West, after the contract's
+COLUMNS = HEAD + tuple(c for name in PARAMETERS for c in (name, f"{name}_stderr")) + TAIL + HAC
 IN_FLIGHT_PER_WORKER = 4
 OUTSIDE_CAPACITY = 64  # workers assumed behind an outside executor (Dask)
 
@@ -156,6 +157,7 @@ def row_of(label: str, result, key: str = "") -> dict[str, str]:
         est = result.parameters[name]
         row[name] = _number(est.value)
         row[f"{name}_stderr"] = _number(est.stderr)
+        row[f"{name}_stderr_hac"] = _number(est.stderr_hac)
     det = result.detection
     row.update({
         "noise_sigma": _number(result.noise_sigma),
@@ -357,6 +359,9 @@ class Output:
         text = complete.decode("utf-8", errors="replace")
         reader = csv.reader(io.StringIO(text))
         header = next(reader, None)
+        if header is not None and tuple(header[: len(HEAD)]) == HEAD and tuple(header) != COLUMNS:
+            why = "has the columns of another malinv version: write to a new file (it is kept)"
+            raise InputError(str(self.path), "line 1", why)
         if header is None or tuple(header) != COLUMNS:
             raise InputError(str(self.path), "line 1", "is not a malinv batch results file")
         rows = []
