@@ -138,6 +138,8 @@ def test_the_command_line_writes_json_and_a_plot(tmp_path, capsys):
         (["design", "--missile", "nowhere.toml"], "nowhere.toml"),
         (["study", "--runs", "1"], "runs: expected a whole number from 2"),
         (["study", "--perturb", "thrust=0.01"], "--perturb: expected NAME=SIZE"),
+        (["study", "--noise-rho", "1"], "--noise-rho: 1 is not between -1 and 1"),
+        (["study", "--offset", "0.3"], "--offset: expected X,Y, got '0.3'"),
         (["study", "--scheduler", "tcp://127.0.0.1:1"], "--scheduler: cannot reach"),
     ],
 )
@@ -196,3 +198,59 @@ def test_a_term_that_shows_is_the_one_the_goodness_of_fit_flags(size, shows):
     flagged = [not malinv.fit(run.to_track(0.02, seed), missile=m).measurement
                for seed in range(5)]  # fmt: skip
     assert all(flagged) if shows else not any(flagged)
+
+
+def test_the_bounds_under_correlated_noise_are_the_dense_formulas():
+    from scipy.linalg import toeplitz
+
+    from malinv.fitting import noise_covariances
+    from malinv.model import SENS_NAMES
+    from malinv.simulation import Setup, default_times, nozzle_track
+
+    t, sigma, rho = default_times(0.4, 250.0), 0.02 * INCH_M, 0.8
+    values = {"alpha": 3e-3, "phase": 0.7, "spin": 5.0}
+    names, crb, ls = noise_covariances(t, values, sigma, noise_rho=rho)
+    _, jac5 = nozzle_track(Setup(malinv.load_missile("report-typical")), 3e-3, 0.7, 5.0, t, 0.0,
+                           jacobian=True)  # fmt: skip
+    cols = [SENS_NAMES.index(n) for n in names]
+    blocks = [jac5[:, axis, cols] for axis in (0, 1)]
+    corr = toeplitz(rho ** np.arange(len(t)))
+    info = sum(b.T @ np.linalg.solve(corr, b) for b in blocks) / sigma**2
+    bread = np.linalg.inv(sum(b.T @ b for b in blocks))
+    sandwich = bread @ (sigma**2 * sum(b.T @ corr @ b for b in blocks)) @ bread
+    assert np.allclose(crb, np.linalg.inv(info), rtol=1e-12, atol=0)
+    assert np.allclose(ls, sandwich, rtol=1e-12, atol=0)
+    assert np.all(np.diag(ls) >= np.diag(crb))  # least squares cannot beat the bound
+    _, white, white_ls = noise_covariances(t, values, sigma)
+    assert np.array_equal(white, white_ls)
+
+
+def test_a_study_measures_ignition_and_offsets_against_their_truth_in_si():
+    free = ("ignition_time", "offset")
+    mc = study(spins=[5.0], alpha=3e-3, phase=0.7, runs=30, seed=5, workers=2,
+               ignition_time=0.1, offset_in=(0.3, -0.2), free=free)  # fmt: skip
+    for name, truth in [("ignition_time", 0.1), ("offset_x", 0.3 * INCH_M),
+                        ("offset_y", -0.2 * INCH_M)]:  # fmt: skip
+        line = mc.line(5.0, name)
+        assert line.truth == truth and line.failed == 0
+        assert abs(line.bias) < 4 * line.bias_se, (name, line.bias, line.bias_se)
+        assert 0.6 < line.ratio < 1.4 and 0.6 < line.honesty < 1.4, (name, line)
+
+
+def test_correlated_noise_in_a_study_is_ar1_and_only_the_hac_intervals_cover():
+    from malinv.planning import true_track
+    from malinv.studies import tracks_for
+
+    m, setting = malinv.load_missile("report-typical"), Setting(5.0, 1000.0, 1.2, 3e-3)
+    _, x, y = true_track(m, setting, {})
+    tracks = tracks_for(m, setting, 0.02, 20, 1, 0, {}, noise_rho=0.8)
+    noise = np.concatenate([np.stack([k.x - x, k.y - y]) for k in tracks])
+    lag1 = np.mean(noise[:, 1:] * noise[:, :-1]) / np.mean(noise**2)
+    assert abs(lag1 - 0.8) < 0.02 and abs(noise.std() / (0.02 * INCH_M) - 1) < 0.03
+    mc = study(spins=[5.0], alpha=3e-3, phase=0.0, runs=40, seed=2, workers=2, noise_rho=0.8)
+    for name in ("alpha", "phase", "spin"):
+        line = mc.line(5.0, name)
+        assert line.ls_sd > line.crb  # correlated noise: least squares is not efficient
+        assert line.honesty < 0.5 and line.coverage < 0.75, (name, line)
+        assert 0.7 < line.mean_stderr_hac / line.sd < 1.3, (name, line)
+        assert line.coverage_hac > 0.8, (name, line)

@@ -87,6 +87,21 @@ def _positive(text: str) -> float:
     return value
 
 
+def _correlation(text: str) -> float:
+    value = _finite(text)
+    if not -1 < value < 1:
+        raise argparse.ArgumentTypeError(f"{text} is not between -1 and 1 (exclusive)")
+    return value
+
+
+def _pair(text: str) -> tuple[float, float]:
+    parts = text.split(",")
+    if len(parts) != 2:
+        raise argparse.ArgumentTypeError(f"expected X,Y, got {text!r}")
+    x, y = (_finite(part.strip()) for part in parts)
+    return x, y
+
+
 def _nonnegative(text: str) -> float:
     value = _finite(text)
     if value < 0:
@@ -275,6 +290,10 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--rate", type=_positive, default=1000.0, help="frame rate, Hz")
     st.add_argument("--duration", type=_positive, default=1.2, help="track duration, s")
     st.add_argument("--noise", type=_positive, default=0.02, help="camera noise sigma, in")
+    st.add_argument("--noise-rho", type=_correlation, default=0.0,
+                    help="lag-one correlation of the noise (AR(1)); 0 is white")  # fmt: skip
+    st.add_argument("--ignition-time", type=_finite, default=0.0, help="true ignition time, s")
+    st.add_argument("--offset", type=_pair, default=(0.0, 0.0), help="true track offset X,Y, in")
     st.add_argument("--runs", type=_jobs, default=200, help="tracks per design point")
     st.add_argument("--seed", type=_seed, default=20261216, help="the noise's seed")
     st.add_argument("--estimator", choices=("fit", "filter", "both"), default="fit")
@@ -633,6 +652,9 @@ def _cmd_study(args: argparse.Namespace) -> int:
             workers=args.jobs,
             executor=executor,
             progress=True if sys.stderr.isatty() else None,
+            ignition_time=args.ignition_time,
+            offset_in=args.offset,
+            noise_rho=args.noise_rho,
         )
     finally:
         if client is not None:

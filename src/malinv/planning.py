@@ -157,13 +157,15 @@ def perturbed(missile: Missile, term: str, size: float) -> tuple[Missile, dict, 
 @dataclass(frozen=True)
 class Setting:
     """A planned test: spin (rev/s), frame rate (Hz), duration (s), expected alpha
-    (rad) and phase (rad)."""
+    (rad) and phase (rad); the ignition time (s) and the track's offset (x, y; m)."""
 
     spin: float
     rate_hz: float
     duration_s: float
     alpha: float
     phase: float = 0.0
+    ignition_time: float = 0.0
+    offset_m: tuple[float, float] = (0.0, 0.0)
 
     def times(self) -> np.ndarray:
         """The sample times, s."""
@@ -171,7 +173,34 @@ class Setting:
 
     def values(self) -> dict[str, float]:
         """The truth at this setting (SI)."""
-        return dict(DEFAULT_VALUES, alpha=self.alpha, phase=self.phase, spin=self.spin)
+        return dict(DEFAULT_VALUES, alpha=self.alpha, phase=self.phase, spin=self.spin,
+                    ignition_time=self.ignition_time, offset_x=self.offset_m[0],
+                    offset_y=self.offset_m[1])  # fmt: skip
+
+
+def true_track(
+    missile: Missile, setting: Setting, perturb: dict[str, float], units: str = "consistent"
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The noise-free track of ``setting`` with the budget terms ``perturb`` (name to
+    size, in the term's unit) applied to the truth.
+
+    Returns
+    -------
+    t, x, y
+        Sample times (s) and the nozzle position the camera sees (m).
+    """
+    m, ignition, scale, rotation = missile, setting.ignition_time, 1.0, 0.0
+    for term, size in perturb.items():
+        m, changes, (s, r) = perturbed(m, term, size)
+        ignition += changes.get("ignition_time", 0.0)
+        scale, rotation = scale * s, rotation + r
+    t = setting.times()
+    run = simulate(m, setting.alpha, setting.phase, setting.spin, t=t, ignition_time=ignition,
+                   units=units)  # fmt: skip
+    c, s_ = math.cos(rotation), math.sin(rotation)
+    x = scale * (c * run.x - s_ * run.y) + setting.offset_m[0]
+    y = scale * (s_ * run.x + c * run.y) + setting.offset_m[1]
+    return t, x, y
 
 
 def _bias(
@@ -181,20 +210,7 @@ def _bias(
     from .fitting import local_fit
 
     truth = setting.values()
-    true_missile, changes, (scale, rotation) = perturbed(missile, term, size)
-    t = setting.times()
-    run = simulate(
-        true_missile,
-        truth["alpha"],
-        truth["phase"],
-        truth["spin"],
-        t=t,
-        ignition_time=changes.get("ignition_time", 0.0),
-        units=units,
-    )
-    c, s = math.cos(rotation), math.sin(rotation)
-    x = scale * (c * run.x - s * run.y)
-    y = scale * (s * run.x + c * run.y)
+    t, x, y = true_track(missile, setting, {term: size}, units)
     track = Track(t, x, y, "in", source=f"<budget {term}>")
     sol = local_fit(track, truth, missile, [n for n in free if n not in DEFAULT_FREE], units=units)
     names = expand_names(list(DEFAULT_FREE) + free, "design", "free")
