@@ -178,7 +178,7 @@ def nozzle_xy_jacobian(q: np.ndarray, nozzle_z_m: float) -> np.ndarray:
     return 2.0 * nozzle_z_m * jac
 
 
-def _sample_output(
+def sample_output(
     x: np.ndarray, sens: np.ndarray | None, mode: str, nozzle_z_m: float
 ) -> np.ndarray:
     """Rows of the driver's output from states (n, 7) and sensitivities (n, 7, k)."""
@@ -266,7 +266,7 @@ def _emit(out, here, z, dense, sample_f, sample_df, m, j, n_dir, mode, ign_col, 
         sens = z[N_X:].reshape(n_dir, N_X).T + d_s
         if ign_col >= 0:
             sens[:, :, ign_col] += slope * (sample_df[here] * m)[:, None]
-    out[here] = _sample_output(x, sens, mode, nozzle_z_m)
+    out[here] = sample_output(x, sens, mode, nozzle_z_m)
 
 
 def _not_finite() -> ComputationError:
@@ -283,7 +283,8 @@ def _too_many(control: StepControl) -> ComputationError:
     )
 
 
-def _ptr(a: np.ndarray) -> ctypes.c_void_p:
+def pointer(a: np.ndarray) -> ctypes.c_void_p:
+    """The address of a C-contiguous array's data, for the compiled driver."""
     return a.ctypes.data_as(ctypes.c_void_p)
 
 
@@ -357,11 +358,12 @@ def execute(
         raise ValueError("execute: out must be a C-contiguous float array of the output's shape")
     z_end = np.empty_like(z0c)
     n_steps = ctypes.c_longlong(0)
+    ptr = pointer
     status = loaded.driver(
-        fn_index, len(z0c), _ptr(z0c), _ptr(pc), _ptr(cc), cc.shape[1], _ptr(offsets[0]),
-        _ptr(panc), _ptr(offsets[1]), _ptr(fc), _ptr(dfc), 0 if mode == "xy" else 1, ign_col,
-        float(nozzle_z_m), float(control.max_turn_rad), int(control.max_steps), _ptr(out),
-        _ptr(z_end), ctypes.byref(n_steps),
+        fn_index, len(z0c), ptr(z0c), ptr(pc), ptr(cc), cc.shape[1], ptr(offsets[0]),
+        ptr(panc), ptr(offsets[1]), ptr(fc), ptr(dfc), 0 if mode == "xy" else 1, ign_col,
+        float(nozzle_z_m), float(control.max_turn_rad), int(control.max_steps), ptr(out),
+        ptr(z_end), ctypes.byref(n_steps),
     )  # fmt: skip
     if status == 1:
         raise _not_finite()

@@ -419,7 +419,7 @@ def _sets(
         sens = None
         if n_dir:
             sens = zs[:, model.N_STATE :].reshape(len(zs), n_dir, model.N_STATE).transpose(0, 2, 1)
-        rows[early] = integrator._sample_output(zs[:, : model.N_STATE], sens, mode, nozzle)
+        rows[early] = integrator.sample_output(zs[:, : model.N_STATE], sens, mode, nozzle)
     return rows, z_end
 
 

@@ -27,7 +27,8 @@ import numpy as np
 
 from . import _compiled
 from .errors import ComputationError
-from .integrator import DEFAULT_CONTROL, StepControl, _ptr
+from .integrator import DEFAULT_CONTROL, StepControl
+from .integrator import pointer as ptr
 from .simulation import Setup, advance
 
 ATTITUDE = ("e_x", "e_y", "e_z")
@@ -257,7 +258,6 @@ def run_fast(
     fail, n_steps = ctypes.c_int(0), ctypes.c_longlong(0)
     variant, _ = setup.variant(())
     names = [name for name, *_ in _compiled.STEP_FUNCTIONS]
-    ptr = _ptr
     status = loaded.ukf(
         names.index(variant), n, N, ptr(t), ptr(meas), float(t_start), ptr(x0), ptr(P0),
         ptr(np.ascontiguousarray(q0, float)), ptr(np.zeros((n, n))), ptr(floor),
