@@ -4,8 +4,9 @@ Run ``python benchmarks/bench_filter.py [--no-doc]``. On the bundled logs
 (``data/log_hot_motor.csv``, ``data/log_cold_motor.csv``: 0-1.2 s at 1 kHz with
 jitter, a gap, a load cell and a tachometer) and a plain 1.2 s track it times:
 
-- ``malinv.filter`` in process, warm, median of repeats: everything from the file to
-  the result (the scan for the start, both passes, the verdicts);
+- ``malinv.filter`` in process, warm, best of repeats (the shared machine's other load
+  only ever adds time): everything from the file to the result (the scan for the
+  start, both passes, the verdicts);
 - the baseline: the same filter with ``implementation="filterpy"``: filterpy's
   ``UnscentedKalmanFilter`` and ``MerweScaledSigmaPoints``, the model called once per
   sigma point through :func:`malinv.simulation.advance` (one run); the two must give
@@ -62,7 +63,7 @@ def _timed(track) -> tuple[float, object]:
         started = time.perf_counter()
         result = run_filter(track)
         times.append(time.perf_counter() - started)
-    return statistics.median(times), result
+    return min(times), result
 
 
 def _cli(path: Path) -> float:
@@ -107,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
     lines = [
         f"malinv {malinv.__version__}, Python {platform.python_version()}, numpy "
         f"{np.__version__}, casadi {casadi.__version__}, filterpy {filterpy.__version__}, "
-        f"{os.cpu_count()} CPUs; malinv median of {REPEATS} warm runs, filterpy one run",
+        f"{os.cpu_count()} CPUs; malinv best of {REPEATS} warm runs, filterpy one run",
         "",
         *rows,
         "",

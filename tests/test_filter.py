@@ -109,6 +109,58 @@ def test_the_filter_agrees_with_the_fit_across_spins(spin):
     _compare(malinv.filter(track), malinv.fit(track))
 
 
+@pytest.mark.parametrize(
+    ("missile", "alpha", "spin", "t_end"),
+    [
+        ("report-typical", 0.2, 0.0, 1.2),
+        ("report-typical", 0.2, 50.0, 1.2),
+        ("report-typical", 1e-3, 50.0, 10.0),
+        ("report-square-wave", 0.2, 15.0, 3.0),
+        ("report-typical", 0.05, 30.0, 3.0),
+    ],
+)
+def test_the_filters_coarser_steps_keep_the_track_within_2e8_in(missile, alpha, spin, t_end):
+    from malinv.integrator import StepControl
+    from malinv.simulation import nozzle_track
+
+    setup = Setup(load_missile(missile))
+    t = np.arange(int(t_end * 1000) + 1) / 1000
+    coarse, _ = nozzle_track(setup, alpha, 0.3, spin, t, control=filtering.FILTER_CONTROL)
+    fine, _ = nozzle_track(setup, alpha, 0.3, spin, t, control=StepControl(0.0025, 0.0375))
+    assert np.abs(coarse - fine).max() / 0.0254 < 2e-8
+
+
+def test_the_filters_steps_do_not_move_its_estimate():
+    from malinv.integrator import DEFAULT_CONTROL
+
+    track = malinv.simulate("report-typical", 3e-3, 0.7, 30.0).to_track(0.02, 1)
+    coarse = malinv.filter(track)
+    fine = malinv.filter(track, options=filtering.FilterOptions(control=DEFAULT_CONTROL))
+    for name in ("alpha", "phase", "spin"):
+        a, b = coarse.parameters[name], fine.parameters[name]
+        assert abs(a.value - b.value) < 1e-9 * a.stderr and abs(a.stderr / b.stderr - 1) < 1e-9
+
+
+@pytest.mark.slow
+def test_the_filter_reaches_the_fits_optimum_on_a_dense_grid_of_spins():
+    """Every 0.1 rev/s from 0 to 15 and 40 spins from -30 to 30, random alpha and phase:
+    the filter's estimate is the fit's (measured: at most 0.086 of the fit's standard
+    error; a pass in another basin of the spin is thousands)."""
+    rng = np.random.default_rng(0)
+    spins = [*np.round(np.arange(0, 15.01, 0.1), 1), *rng.uniform(-30, 30, 40)]
+    worst = []
+    for k, spin in enumerate(spins):
+        alpha, phase = rng.uniform(0.5e-3, 5e-3), rng.uniform(-np.pi, np.pi)
+        track = malinv.simulate("report-typical", alpha, phase, spin).to_track(0.02, 1000 + k)
+        fit, result = malinv.fit(track), malinv.filter(track)
+        for name in ("alpha", "phase", "spin"):
+            d = result.value(name) - fit.value(name)
+            if name == "phase":
+                d = math.remainder(d, 2 * math.pi)
+            worst.append((abs(d) / fit.parameters[name].stderr, spin, name))
+    assert max(worst)[0] < 0.1, max(worst)
+
+
 def test_optional_parameters_are_states():
     track = malinv.read_track(DATA / "track_delayed.csv")
     free = ["ignition_time", "offset"]
@@ -124,8 +176,8 @@ def test_a_wrong_start_does_not_matter(monkeypatch):
     track = malinv.simulate("report-typical", 3e-3, 0.7, 5.3).to_track(0.02, 5)
     good = filtering._starts
 
-    def wrong(prep, count, everywhere=False):
-        start = good(prep, 1)[0]
+    def wrong(prep, count, stage):
+        start = good(prep, 1, 0)[0]
         return [dict(start, spin=start["spin"] + 0.15, alpha=1e-3, phase=-2.0)]
 
     monkeypatch.setattr(filtering, "_starts", wrong)

@@ -43,7 +43,7 @@ import numpy as np
 from . import search, ukf
 from .errors import ComputationError, InputError
 from .fitting import Prepared, finish, prepare
-from .integrator import DEFAULT_CONTROL, StepControl
+from .integrator import StepControl
 from .missile import Missile
 from .parameters import MAX_SPIN_REV_S, TWO_PI
 from .result import FitResult
@@ -66,6 +66,11 @@ NOISE_ITERATIONS = 3  # second passes at most, until the noise they assume is th
 NOISE_TOLERANCE = 0.02
 MAX_REPEATS = 3  # first passes re-run from their own end while inconsistent
 FIRST_PASS_STRIDE = 2  # the first pass only finds the neighbourhood: every other sample
+NOISE_SLACK = 1.1  # the noise from a track's differences is within 10% of its residuals'
+# The filter's integration: up to 0.3 rad of body turn a substep (the fit's 0.15 keeps a
+# track within 1e-9 in; this keeps it within 2e-8 in, a millionth of a 0.02 in camera's
+# noise, over the fit's bounds), so that a sample is one substep up to 48 rev/s at 1 kHz.
+FILTER_CONTROL = StepControl(max_turn_rad=0.3)
 
 
 @dataclass(frozen=True)
@@ -86,7 +91,8 @@ class FilterOptions:
         ``"compiled"`` (the driver's loop) or ``"filterpy"`` (stock filterpy, one
         model call per sigma point: the reference, about 500 times slower).
     control
-        The integrator's step control.
+        The integrator's step control (``FILTER_CONTROL``: coarser than the fit's, and
+        still a millionth of the camera noise).
     """
 
     passes: int = 2
@@ -94,7 +100,7 @@ class FilterOptions:
     recentre: float = RECENTRE
     tuning: ukf.Tuning = field(default_factory=ukf.Tuning)
     implementation: str = "compiled"
-    control: StepControl = DEFAULT_CONTROL
+    control: StepControl = FILTER_CONTROL
 
 
 @dataclass(frozen=True)
@@ -219,26 +225,44 @@ def _check_free(problem) -> None:
         )  # fmt: skip
 
 
-def _starts(prep: Prepared, count: int, everywhere: bool = False) -> list[dict[str, float]]:
-    """Starting values from the fit's scan, best first, one per basin of the spin: near
-    the spectral lines (zero, and the strongest lines with their aliases), or with
-    ``everywhere`` over the whole spin range."""
+STAGES = (0, 1, 2)  # the starts' stages, as the fit's search: see _starts
+
+
+def _starts(prep: Prepared, count: int, stage: int) -> list[dict[str, float]]:
+    """Starting values from the fit's scan, best first, one per basin of the spin:
+    stage 0 near zero and the track's strongest spectral line (with its aliases), stage
+    1 near its other lines, stage 2 over the whole spin range."""
     s = prep.search
     p = s.problem
-    if everywhere:
+    if stage == 2:
         index = search.subsample(p.n, search.EXHAUSTIVE_SAMPLES)
         scanner = s.scanner(index, search.EXHAUSTIVE_GRID)
     else:
         scanner = s.scanner(s.fast_index, search.FAST_GRID)
     if "spin" not in p.free:
-        spins = np.array([p.values["spin"]])
-    elif everywhere:
+        spins = np.array([p.values["spin"]]) if stage != 1 else np.zeros(0)
+    elif stage == 2:
         spins = scanner.spin_grid(*s.spin_range)
     else:
-        spins = scanner.window_spins(scanner.centres(MAX_SPIN_REV_S, s.burn_window()), s.spin_range)
+        centres = scanner.centres(MAX_SPIN_REV_S, s.burn_window())
+        spins = scanner.window_spins(centres[:2] if stage == 0 else centres[2:], s.spin_range)
+    if len(spins) == 0:
+        return []
     scan = scanner.profile(spins)
     cands = scanner.basins(scan, s.spin_range, max(count, 1), refine=False)
     return [dict(p.values, **c.values) for c in cands] or [dict(p.values)]
+
+
+def _judged(prep: Prepared, values: dict[str, float]) -> tuple[float, bool]:
+    """The model's residual sum of squares at ``values`` (m^2), and whether the fit's
+    search would take it for the global optimum (:meth:`malinv.fitting._Search.trusted`:
+    it describes the track and leaves no wobble of another basin). A pass in a wrong
+    basin of the spin can keep its innovations in band: its residuals are only a few
+    percent larger, but they hold the true motion's wobble."""
+    problem, s = prep.problem, prep.search
+    x = problem.vector(values)
+    r = problem.residual(x)
+    return float(r @ r), s.trusted(r, s.verdict(r, x))
 
 
 @dataclass(frozen=True)
@@ -431,14 +455,17 @@ def filter(
     fixed_values = dict(problem.values)
     stride = FIRST_PASS_STRIDE if opts.passes == 2 else 1
     summaries = []
-    # The first pass from the scan's best start; the other starts (then those of a scan
-    # of the whole spin range) only when its innovations say it lost the track (mean
-    # NIS above its 95% band).
-    best: tuple[ukf.Pass, dict[str, float]] | None = None
+    # The first pass from the scan's best start near the strongest spectral line; the
+    # other starts, then those near the other lines, then those of a scan of the whole
+    # spin range, until a pass is accepted: its innovations in their 95% band for the
+    # noise its estimate leaves, and its estimate one the fit's search would trust as the
+    # global optimum.
+    tried: list[tuple[float, ukf.Pass, dict[str, float]]] = []
+    stopped = None
     failure: ComputationError | None = None
     n_passes = n_steps = 0
-    for everywhere in (False, True):
-        for centre in _starts(prep, max(1, opts.starts), everywhere):
+    for stage in STAGES:
+        for centre in _starts(prep, max(1, opts.starts), stage):
             n_passes += 1
             try:
                 p1 = one_pass(centre, _first_sd(centre), sigma, stride)
@@ -446,23 +473,28 @@ def filter(
                 failure = failure or exc
                 continue
             n_steps += p1.n_steps
-            if best is None or p1.log_likelihood > best[0].log_likelihood:
-                best = (p1, centre)
-            if _consistent(best[0]):
+            values, _, _ = _estimates(layout, p1.x_end, p1.P_end, fixed_values)
+            rss, trusted = _judged(prep, values)
+            tried.append((rss, p1, centre))
+            if _consistent(p1, _nis_scale(prep, sigma, rss)) and (trusted or stage == STAGES[-1]):
+                stopped = stage
                 break
-        if best is not None and _consistent(best[0]):
+        if stopped is not None:
             break
-    if best is None:
+    if not tried:
         raise failure
-    p_final, centre = best
+    # A pass the search trusts; after a scan of the whole range (which the fit's search
+    # takes as it finds it), the one whose estimate fits the track best.
+    rss, p_final, centre = tried[-1] if stopped in STAGES[:-1] else min(tried, key=lambda x: x[0])
     v1, C1, names1 = _estimates(layout, p_final.x_end, p_final.P_end, fixed_values)
     for _ in range(MAX_REPEATS):  # it followed the log, not from its start: again
-        if _consistent(p_final):
+        if _consistent(p_final, _nis_scale(prep, sigma, rss)):
             break
         centre = dict(centre, **{k: v1[k] for k in ("alpha", "phase", "spin", *layout.extras)})
         p_final = one_pass(centre, _first_sd(centre), sigma, stride)
         n_passes, n_steps = n_passes + 1, n_steps + p_final.n_steps
         v1, C1, names1 = _estimates(layout, p_final.x_end, p_final.P_end, fixed_values)
+        rss, _ = _judged(prep, v1)
     p_first = p_final
     summaries.append(_pass_summary(centre["spin"], p_final, v1))
     if opts.passes == 2:
@@ -550,10 +582,28 @@ def _without_prior(layout: ukf.Layout, free: tuple[str, ...], prior: _Prior, x: 
     return x, P
 
 
-def _consistent(p: ukf.Pass) -> bool:
-    """Whether a pass's mean NIS is inside the 95% band of a consistent filter."""
+def _consistent(p: ukf.Pass, scale: float = 1.0) -> bool:
+    """Whether a pass's mean NIS, times ``scale``, is inside the 95% band of a
+    consistent filter."""
     ok = ~np.isnan(p.nis)
-    return bool(np.mean(p.nis[ok]) <= nis_band(int(ok.sum()))[1]) if ok.any() else False
+    if not ok.any():
+        return False
+    return bool(scale * np.mean(p.nis[ok]) <= nis_band(int(ok.sum()))[1])
+
+
+def _nis_scale(prep: Prepared, sigma_m: float, rss: float) -> float:
+    """The factor that turns a pass's NIS, computed for the camera noise ``sigma_m``,
+    into the NIS for the noise its estimate leaves (residual sum of squares ``rss``,
+    m^2): the noise from the track's differences is itself uncertain by a few percent,
+    more than the band of the mean NIS over a first pass allows; the factor is held
+    within ``NOISE_SLACK`` of 1. A noise the user stated is taken as it is."""
+    if prep.stated_noise is not None:
+        return 1.0
+    problem = prep.problem
+    left = rss / max(2 * problem.n - len(problem.free), 1)
+    # Within the differences' own uncertainty only: the noise a pass in the wrong place
+    # leaves must not excuse its innovations.
+    return float(np.clip(sigma_m**2 / max(left, 1e-300), NOISE_SLACK**-2, NOISE_SLACK**2))
 
 
 def _ab_sd(p: ukf.Pass) -> float:

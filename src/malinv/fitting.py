@@ -400,8 +400,9 @@ class _Search:
             _on_bound(p, x, self.lower, self.upper), self.length_m, self.length_unit,
         )  # fmt: skip
 
-    def trusted(self, solution: lsq.Solution, verdict: goodness.Goodness) -> bool:
-        """Whether the fast path's fit can be taken for the global optimum.
+    def trusted(self, residual: np.ndarray, verdict: goodness.Goodness) -> bool:
+        """Whether the fast path's fit (its ``residual``, m) can be taken for the global
+        optimum.
 
         A fit in the wrong basin of the spin leaves the true spiral's wobble in the
         residual, where the periodic-residue test finds it once it holds about 50
@@ -414,7 +415,7 @@ class _Search:
             return False
         p = self.problem
         n = p.n
-        r = solution.residual
+        r = residual
         model = r + p.data
         inside = (p.t >= self.burn_window()[0]) & (p.t <= self.burn_window()[1])
         z = model[:n][inside] + 1j * model[n:][inside]
@@ -760,9 +761,9 @@ def fit(
                 continue
             sol = s.best()
             fit_ok = s.verdict(sol.residual, sol.x)
-            if s.field is not None or not tried or s.trusted(sol, fit_ok):
+            if s.field is not None or not tried or s.trusted(sol.residual, fit_ok):
                 break
-        if s.field is None and (not s.solutions or not s.trusted(sol, fit_ok)):
+        if s.field is None and (not s.solutions or not s.trusted(sol.residual, fit_ok)):
             s.exhaustive()
             sol = s.best()
             fit_ok = s.verdict(sol.residual, sol.x)
