@@ -494,12 +494,12 @@ def filter(
         p_final = one_pass(centre, _first_sd(centre), sigma, stride)
         n_passes, n_steps = n_passes + 1, n_steps + p_final.n_steps
         v1, C1, names1 = _estimates(layout, p_final.x_end, p_final.P_end, fixed_values)
-        rss, _ = _judged(prep, v1)
+        rss = _rss(prep, v1)
     p_first = p_final
     summaries.append(_pass_summary(centre["spin"], p_final, v1))
     if opts.passes == 2:
         if prep.stated_noise is None and _consistent(p_final):
-            sigma = _residual_sigma(prep, v1)
+            sigma = _left_sigma(prep, rss)  # rss is v1's
         wide = _first_sd(centre)
         sd1 = dict(zip(names1, np.sqrt(np.clip(np.diag(C1), 0.0, None)), strict=True))
         sd2 = {k: min(wide[k], opts.recentre * sd1[k]) if k in sd1 else wide[k] for k in wide}
@@ -511,7 +511,7 @@ def filter(
                 break
             # The noise the pass assumed must be the noise its estimate leaves.
             values, _, _ = _estimates(layout, p_final.x_end, p_final.P_end, fixed_values)
-            left = _residual_sigma(prep, values)
+            left = _left_sigma(prep, _rss(prep, values))
             if abs(left / sigma - 1.0) <= NOISE_TOLERANCE:
                 break
             sigma = left
@@ -599,11 +599,10 @@ def _nis_scale(prep: Prepared, sigma_m: float, rss: float) -> float:
     within ``NOISE_SLACK`` of 1. A noise the user stated is taken as it is."""
     if prep.stated_noise is not None:
         return 1.0
-    problem = prep.problem
-    left = rss / max(2 * problem.n - len(problem.free), 1)
+    left = _left_sigma(prep, rss)
     # Within the differences' own uncertainty only: the noise a pass in the wrong place
     # leaves must not excuse its innovations.
-    return float(np.clip(sigma_m**2 / max(left, 1e-300), NOISE_SLACK**-2, NOISE_SLACK**2))
+    return float(np.clip((sigma_m / max(left, 1e-300)) ** 2, NOISE_SLACK**-2, NOISE_SLACK**2))
 
 
 def _ab_sd(p: ukf.Pass) -> float:
@@ -611,8 +610,14 @@ def _ab_sd(p: ukf.Pass) -> float:
     return float(math.sqrt(max(p.P_end[6, 6], p.P_end[7, 7])))
 
 
-def _residual_sigma(prep: Prepared, values: dict[str, float]) -> float:
-    """The camera noise (m) from the residuals of the model at ``values``."""
+def _rss(prep: Prepared, values: dict[str, float]) -> float:
+    """The residual sum of squares of the model at ``values``, m^2."""
     problem = prep.problem
     r = problem.residual(problem.vector(values))
-    return math.sqrt(float(r @ r) / max(2 * problem.n - len(problem.free), 1))
+    return float(r @ r)
+
+
+def _left_sigma(prep: Prepared, rss: float) -> float:
+    """The camera noise (m) that a residual sum of squares ``rss`` (m^2) leaves."""
+    problem = prep.problem
+    return math.sqrt(rss / max(2 * problem.n - len(problem.free), 1))
