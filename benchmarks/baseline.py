@@ -1,9 +1,9 @@
 """The forward model in plain numpy, integrated by scipy's adaptive DOP853.
 
-The same equations as :func:`malinv.model.rhs` (state, units and parameters as there),
+The same equations as :func:`malinv.dynamics.model.rhs` (state, units and parameters as there),
 written without CasADi, so the benchmarks can compare malinv against a conventional
 ``solve_ivp`` implementation of the same model. Mass properties and thrust come from
-:meth:`malinv.simulation.Setup.segments`, evaluated at table time ``tau = t - t_ign``
+:meth:`malinv.dynamics.simulation.Setup.segments`, evaluated at table time ``tau = t - t_ign``
 on the interval ``np.searchsorted(knots, tau, side="right")`` (right-continuous at
 the knots), so both implementations see identical tables.
 
@@ -19,7 +19,7 @@ import math
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from malinv.simulation import Setup
+from malinv.dynamics.simulation import Setup
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -40,9 +40,9 @@ def mass_properties(
         Table time (s from ignition).
     seg
         The interval's coefficients ``(T0, T1, W0, W1, S0, S1, S2, Ir0, Ir1, It0, It1)``
-        (a row of the second output of :meth:`~malinv.simulation.Setup.segments`).
+        (a row of the second output of :meth:`~malinv.dynamics.simulation.Setup.segments`).
     c
-        The model's constants (:meth:`~malinv.simulation.Setup.constants`).
+        The model's constants (:meth:`~malinv.dynamics.simulation.Setup.constants`).
 
     Returns
     -------
@@ -65,7 +65,7 @@ def mass_properties(
     i_roll = seg[7] + seg[8] * tau
     i_trans = seg[9] + seg[10] * tau
     ex, ey, g = c[9], c[10], c[11]
-    # Parallel-axis terms of a lateral CG offset e = (ex, ey, 0), as in malinv.model:
+    # Parallel-axis terms of a lateral CG offset e = (ex, ey, 0), as in malinv.dynamics.model:
     # m (|e|^2 1 - e e^T) - m z_cg (a e^T + e a^T), a = (0, 0, 1), m = W/g, z_cg = S/W.
     ee = np.array(
         [[ey * ey, -ex * ey, 0.0], [-ex * ey, ex * ex, 0.0], [0.0, 0.0, ex * ex + ey * ey]]
@@ -77,7 +77,7 @@ def mass_properties(
 
 
 def rhs(x: np.ndarray, tau: float, p: np.ndarray, c: np.ndarray, seg: np.ndarray) -> np.ndarray:
-    """Time derivative of the state at table time ``tau`` (as :func:`malinv.model.rhs`).
+    """Time derivative of the state at table time ``tau`` (as :func:`malinv.dynamics.model.rhs`).
 
     Parameters
     ----------
@@ -89,7 +89,7 @@ def rhs(x: np.ndarray, tau: float, p: np.ndarray, c: np.ndarray, seg: np.ndarray
     p
         Parameters ``(alpha, phase, ignition_time, thrust_scale)`` (rad, rad, s, 1).
     c
-        The model's constants (:meth:`~malinv.simulation.Setup.constants`).
+        The model's constants (:meth:`~malinv.dynamics.simulation.Setup.constants`).
     seg
         Coefficients of the table interval holding ``tau`` (see :func:`mass_properties`).
 
@@ -159,7 +159,7 @@ def baseline_simulate(
     """Nozzle track of a firing, by ``solve_ivp`` (DOP853) over the numpy model.
 
     The integration starts at t = 0 from the hanging rest state with spin about the
-    axis (as :func:`malinv.simulation.simulate`).
+    axis (as :func:`malinv.dynamics.simulation.simulate`).
 
     Parameters
     ----------

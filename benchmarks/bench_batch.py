@@ -47,7 +47,7 @@ OVERHEAD_TARGET = 0.05
 def make_lot(folder: Path, n: int) -> list[Path]:
     """n seeded logs of a lot of motors."""
     import malinv
-    from malinv.track import write_log
+    from malinv.io.track import write_log
 
     rng = np.random.default_rng(2026)
     paths = []

@@ -9,7 +9,7 @@ jitter, a gap, a load cell and a tachometer) and a plain 1.2 s track it times:
   start, both passes, the verdicts);
 - the baseline: the same filter with ``implementation="filterpy"``: filterpy's
   ``UnscentedKalmanFilter`` and ``MerweScaledSigmaPoints``, the model called once per
-  sigma point through :func:`malinv.simulation.advance` (one run); the two must give
+  sigma point through :func:`malinv.dynamics.simulation.advance` (one run); the two must give
   the same estimate (to 1e-9 relative);
 - the command line ``malinv filter LOG.csv`` as a subprocess (warm model cache).
 

@@ -39,9 +39,10 @@ from scipy.optimize import least_squares
 
 from baseline import baseline_simulate
 from docblock import replace_block
-from malinv import fit, fitting, load_missile, lsq, simulate
-from malinv.simulation import Setup
-from malinv.track import write_track
+from malinv import fit, load_missile, simulate
+from malinv.dynamics.simulation import Setup
+from malinv.estimation import lsq, scan
+from malinv.io.track import write_track
 
 NOISE_IN = 0.02
 CASES = [
@@ -93,7 +94,7 @@ def malinv_fit(track) -> tuple[float, object]:
 def breakdown(track) -> dict[str, float]:
     """Where a no-guess fit's time goes: the search's scans, the local fits, the rest."""
     spent = {"scan": 0.0, "local fits": 0.0}
-    scan_profile = fitting.search.Scanner.profile
+    scan_profile = scan.Scanner.profile
     solve = lsq.solve
 
     def timed(key, fn):
@@ -106,16 +107,16 @@ def breakdown(track) -> dict[str, float]:
 
         return wrapper
 
-    fitting.search.Scanner.profile = timed("scan", scan_profile)
-    fitting.lsq.solve = timed("local fits", solve)
+    scan.Scanner.profile = timed("scan", scan_profile)
+    lsq.solve = timed("local fits", solve)
     try:
         begin = time.perf_counter()
         for _ in range(REPEATS):
             fit(track)
         total = (time.perf_counter() - begin) / REPEATS
     finally:
-        fitting.search.Scanner.profile = scan_profile
-        fitting.lsq.solve = solve
+        scan.Scanner.profile = scan_profile
+        lsq.solve = solve
     out = {k: v / REPEATS for k, v in spent.items()}
     out["uncertainty, detection, goodness, result"] = total - sum(out.values())
     out["total"] = total

@@ -20,8 +20,8 @@ from pathlib import Path
 
 from docblock import replace_block
 from malinv import simulate
-from malinv.simulation import default_times
-from malinv.track import write_track
+from malinv.dynamics.simulation import default_times
+from malinv.io.track import write_track
 
 ROWS = [(1.2, 1000.0), (1.2, 10000.0), (10.0, 1000.0), (10.0, 10000.0), (100.0, 1000.0),
         (100.0, 10000.0)]  # fmt: skip

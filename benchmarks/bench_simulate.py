@@ -39,8 +39,8 @@ import scipy
 import malinv
 from baseline import baseline_simulate
 from docblock import replace_block
-from malinv.integrator import StepControl
-from malinv.simulation import Setup, default_times
+from malinv.dynamics.integrator import StepControl
+from malinv.dynamics.simulation import Setup, default_times
 from malinv.units import INCH_M
 
 MISSILE = "report-typical"

@@ -3,7 +3,7 @@
 Run ``python benchmarks/crb_spin.py``. For the report's typical missile with
 alpha = 3 mrad, phase 0, fitted over 0-1.2 s at 1 kHz with white noise of 0.02 in on
 x and y, the bound ``sigma^2 (J^T J)^-1`` of the default free set (alpha, phase, spin)
-is computed from the exact Jacobian of :func:`malinv.simulation.nozzle_track` for
+is computed from the exact Jacobian of :func:`malinv.dynamics.simulation.nozzle_track` for
 initial spins 0-20 rev/s, in consistent units and in the report's arithmetic
 (``Setup(missile, units="report")``). Beside it: the bound on alpha with phase and
 spin known, ``sigma / |dxy/dalpha|``, which is the track's sensitivity to alpha, and
@@ -31,8 +31,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from malinv import study
-from malinv.missile import load_missile
-from malinv.simulation import Setup, default_times, nozzle_track, simulate
+from malinv.dynamics.missile import load_missile
+from malinv.dynamics.simulation import Setup, default_times, nozzle_track, simulate
 from malinv.units import INCH_M
 
 SEED = 20240612

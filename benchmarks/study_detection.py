@@ -80,8 +80,8 @@ def cases(scale: float) -> list[Case]:
 
 
 def _alpha_for(case: Case) -> float:
-    from malinv.fitting import cramer_rao
-    from malinv.simulation import default_times
+    from malinv.dynamics.simulation import default_times
+    from malinv.planning.bounds import cramer_rao
 
     if case.bounds == 0:
         return 0.0
@@ -94,7 +94,7 @@ def run_one(args: tuple[int, int, Case, float]) -> tuple[bool, float | None]:
     """Fit one track; return (detected, upper limit in rad or None)."""
     case_index, track_index, case, alpha = args
     import malinv
-    from malinv.simulation import default_times
+    from malinv.dynamics.simulation import default_times
 
     rng = np.random.default_rng([SEED, case_index, track_index])
     phase = float(rng.uniform(-np.pi, np.pi))

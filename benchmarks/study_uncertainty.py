@@ -11,7 +11,7 @@ For each free parameter the study reports
 
 - the empirical standard deviation of the estimates and the Cramér-Rao bound at the
   truth, ``(J^T Sigma^-1 J)^-1`` from the model's exact Jacobian
-  (:func:`malinv.fitting.noise_covariances`), which is ``sigma^2 (J^T J)^-1`` for white
+  (:func:`malinv.planning.bounds.noise_covariances`), which is ``sigma^2 (J^T J)^-1`` for white
   noise;
 - the mean reported standard error (plain and Newey-West) over the empirical one;
 - the coverage of the reported 95% intervals, plain and Newey-West.
@@ -39,8 +39,8 @@ import scipy
 
 import malinv
 from malinv import study
-from malinv.simulation import default_times
-from malinv.studies import Line, StudyResult
+from malinv.dynamics.simulation import default_times
+from malinv.planning.study import Line, StudyResult
 
 SEED = 20240611
 MISSILE = "report-typical"

@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 
 from malinv import simulate
-from malinv.fileio import atomic_write_text
-from malinv.simulation import default_times
-from malinv.track import Channel, format_track_csv, write_log
+from malinv.dynamics.simulation import default_times
+from malinv.io.fileio import atomic_write_text
+from malinv.io.track import Channel, format_track_csv, write_log
 from malinv.units import INCH_M
 
 HERE = Path(__file__).parent

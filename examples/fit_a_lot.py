@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 import malinv
-from malinv.track import write_log
+from malinv.io.track import write_log
 
 
 def simulate_lot(folder: Path, n: int, seed: int = 7) -> tuple[list[Path], np.ndarray]:

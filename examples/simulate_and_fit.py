@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 import malinv
-from malinv.track import Track
+from malinv.io.track import Track
 from malinv.units import INCH_M
 
 

@@ -44,7 +44,7 @@ def noisy_track(
 ):
     """A simulated track with seeded white noise (in), through the public API."""
     from malinv import simulate
-    from malinv.simulation import default_times
+    from malinv.dynamics.simulation import default_times
 
     run = simulate(
         missile, alpha, phase, spin, t=default_times(t_end, rate),
@@ -55,7 +55,7 @@ def noisy_track(
 
 def assert_global(track, result, truth: dict, tolerance: float = 1e-6, **fit_args) -> None:
     """No local fit started at the truth reaches a lower cost than ``result``."""
-    from malinv.fitting import local_fit
+    from malinv.estimation.fitting import local_fit
 
     inch = 0.0254
     residual = np.concatenate([result.x - result.x_fit, result.y - result.y_fit])

@@ -297,7 +297,7 @@ def test_an_outside_executor_gets_the_tracks_read_here(lot, serial_rows, tmp_pat
     log = malinv.simulate("report-typical", 2e-3, 0.3, 6.0).to_track(
         0.02, 3, metadata={"missile": "mine.toml"}
     )
-    malinv.track.write_log(log_dir / "log.csv", log)
+    malinv.io.track.write_log(log_dir / "log.csv", log)
     with cf.ThreadPoolExecutor(2) as pool:
         rows = batch.fit_many([*lot, log_dir / "log.csv"], executor=pool).rows
     assert _stable(rows[:-1]) == _stable(serial_rows)

@@ -11,7 +11,7 @@ import pytest
 
 from malinv import simulate
 from malinv.cli import main
-from malinv.track import read_track
+from malinv.io.track import read_track
 from malinv.units import INCH_M
 
 

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from malinv.cli import main
-from malinv.curves import (
+from malinv.errors import InputError
+from malinv.reproduction.curves import (
     ALPHAS_RAD,
     DPI,
     THRUST_BREAKPOINTS_S,
@@ -19,7 +20,6 @@ from malinv.curves import (
     nozzle_path,
     nutation_curves,
 )
-from malinv.errors import InputError
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 

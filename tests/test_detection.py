@@ -7,9 +7,9 @@ import pytest
 
 from conftest import noisy_track
 from malinv import Track, fit, load_missile
-from malinv.fitting import cramer_rao
-from malinv.missile import Table
-from malinv.simulation import default_times
+from malinv.dynamics.missile import Table
+from malinv.dynamics.simulation import default_times
+from malinv.planning.bounds import cramer_rao
 
 INCH = 0.0254
 

@@ -15,12 +15,12 @@ import numpy as np
 import pytest
 
 import malinv
-from malinv import filtering, ukf
 from malinv.cli import main
+from malinv.dynamics.missile import load_missile
+from malinv.dynamics.simulation import Setup
 from malinv.errors import ComputationError
-from malinv.missile import load_missile
-from malinv.simulation import Setup
-from malinv.track import read_track, write_log
+from malinv.estimation import filtering, ukf
+from malinv.io.track import read_track, write_log
 
 DATA = Path(__file__).parents[1] / "data"
 TRUTH = json.loads((DATA / "truth.json").read_text())
@@ -120,8 +120,8 @@ def test_the_filter_agrees_with_the_fit_across_spins(spin):
     ],
 )
 def test_the_filters_coarser_steps_keep_the_track_within_2e8_in(missile, alpha, spin, t_end):
-    from malinv.integrator import StepControl
-    from malinv.simulation import nozzle_track
+    from malinv.dynamics.integrator import StepControl
+    from malinv.dynamics.simulation import nozzle_track
 
     setup = Setup(load_missile(missile))
     t = np.arange(int(t_end * 1000) + 1) / 1000
@@ -131,7 +131,7 @@ def test_the_filters_coarser_steps_keep_the_track_within_2e8_in(missile, alpha, 
 
 
 def test_the_filters_steps_do_not_move_its_estimate():
-    from malinv.integrator import DEFAULT_CONTROL
+    from malinv.dynamics.integrator import DEFAULT_CONTROL
 
     track = malinv.simulate("report-typical", 3e-3, 0.7, 30.0).to_track(0.02, 1)
     coarse = malinv.filter(track)

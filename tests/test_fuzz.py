@@ -11,8 +11,8 @@ from hypothesis import strategies as st
 
 from malinv import ComputationError, InputError, fit
 from malinv.cli import build_parser, parse_fix, parse_names, parse_range
-from malinv.missile import parse_missile
-from malinv.track import parse_track
+from malinv.dynamics.missile import parse_missile
+from malinv.io.track import parse_track
 
 ROOT = Path(__file__).parents[1]
 TRACK = (ROOT / "data" / "track_15rps_mm.csv").read_text()[:6000]

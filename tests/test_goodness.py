@@ -8,7 +8,7 @@ import pytest
 
 from conftest import noisy_track
 from malinv import Track, fit
-from malinv.simulation import default_times
+from malinv.dynamics.simulation import default_times
 
 INCH = 0.0254
 

@@ -1,4 +1,4 @@
-"""The report's Appendix I listing (malinv.listing) against the report's numbers and malinv."""
+"""The report's Appendix I listing against the report's numbers and malinv."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ import pytest
 
 import malinv
 from malinv.cli import main
-from malinv.listing import (
+from malinv.reproduction.listing import (
     CSV_HEADER,
     DT_S,
     ROWS,

@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 import malinv
-from malinv import logs
 from malinv.cli import main
-from malinv.missile import Table, load_missile
-from malinv.track import Channel, read_track, write_log
+from malinv.dynamics.missile import Table, load_missile
+from malinv.estimation import logs
+from malinv.io.track import Channel, read_track, write_log
 
 ROOT = Path(__file__).parents[1]
 DATA = ROOT / "data"

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from malinv import InputError, load_missile, read_eng
-from malinv.missile import Table
+from malinv.dynamics.missile import Table
 from malinv.units import INCH_M, LBF_N, SLUG_KG, UnitError, parse_unit
 
 BUNDLED = Path(__file__).parents[1] / "src" / "malinv" / "missiles" / "report-typical.toml"
@@ -198,7 +198,7 @@ def test_pivot_and_unbalance_fields_are_read(tmp_path):
 
 @pytest.mark.parametrize("hold", [True, False])
 def test_a_table_evaluates_vectors_as_its_right_limits(hold):
-    from malinv.missile import Table
+    from malinv.dynamics.missile import Table
 
     table = Table(np.array([0.0, 0.05, 0.05, 0.6, 0.65, 0.65, 1.0]),
                   np.array([0.0, 3.0, 3.2, 2.0, 1.9, 1.5, 0.0]), hold)  # fmt: skip

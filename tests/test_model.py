@@ -10,8 +10,8 @@ import pytest
 
 from conftest import load_reference, reference_cases
 from malinv import load_missile, simulate
-from malinv.integrator import StepControl
-from malinv.simulation import Setup, nozzle_track
+from malinv.dynamics.integrator import StepControl
+from malinv.dynamics.simulation import Setup, nozzle_track
 from malinv.units import INCH_M
 
 

@@ -12,9 +12,9 @@ import pytest
 
 import malinv
 from malinv.cli import main
-from malinv.fitting import cramer_rao
-from malinv.planning import BUDGET, Setting, design
-from malinv.studies import study
+from malinv.planning.bounds import cramer_rao
+from malinv.planning.design import BUDGET, Setting, design
+from malinv.planning.study import study
 from malinv.units import INCH_M
 
 MISSILES = Path(__file__).parents[1] / "src" / "malinv" / "missiles"
@@ -68,7 +68,7 @@ def test_the_roll_inertia_does_not_matter_without_spin(plan):
 
 def test_the_budget_is_where_a_full_fit_lands():
     """The local fit from the truth is the global optimum of the perturbed track."""
-    from malinv.planning import perturbed
+    from malinv.planning.design import perturbed
 
     m = malinv.load_missile("report-typical")
     plan = design(m, spins=[5.3], alphas=[3e-3], phase=0.7)
@@ -188,7 +188,7 @@ def test_the_filter_in_a_study_matches_the_fit():
 
 @pytest.mark.parametrize("size, shows", [(0.001, False), (0.002, True)])
 def test_a_term_that_shows_is_the_one_the_goodness_of_fit_flags(size, shows):
-    from malinv.planning import perturbed
+    from malinv.planning.design import perturbed
 
     m = malinv.load_missile("report-typical")
     plan = design(m, spins=[7.5], sizes={"thrust_timing": size})
@@ -203,9 +203,9 @@ def test_a_term_that_shows_is_the_one_the_goodness_of_fit_flags(size, shows):
 def test_the_bounds_under_correlated_noise_are_the_dense_formulas():
     from scipy.linalg import toeplitz
 
-    from malinv.fitting import noise_covariances
-    from malinv.model import SENS_NAMES
-    from malinv.simulation import Setup, default_times, nozzle_track
+    from malinv.dynamics.model import SENS_NAMES
+    from malinv.dynamics.simulation import Setup, default_times, nozzle_track
+    from malinv.planning.bounds import noise_covariances
 
     t, sigma, rho = default_times(0.4, 250.0), 0.02 * INCH_M, 0.8
     values = {"alpha": 3e-3, "phase": 0.7, "spin": 5.0}
@@ -238,8 +238,8 @@ def test_a_study_measures_ignition_and_offsets_against_their_truth_in_si():
 
 
 def test_correlated_noise_in_a_study_is_ar1_and_only_the_hac_intervals_cover():
-    from malinv.planning import true_track
-    from malinv.studies import tracks_for
+    from malinv.planning.design import true_track
+    from malinv.planning.study import tracks_for
 
     m, setting = malinv.load_missile("report-typical"), Setting(5.0, 1000.0, 1.2, 3e-3)
     _, x, y = true_track(m, setting, {})

@@ -8,7 +8,7 @@ import pytest
 
 from malinv import InputError
 from malinv.cli import main
-from malinv.track import parse_track, read_track, write_track
+from malinv.io.track import parse_track, read_track, write_track
 
 
 def _rows(n: int = 25, fmt: str = "{t},{x},{y}") -> str:

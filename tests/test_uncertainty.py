@@ -10,8 +10,8 @@ import pytest
 
 from conftest import noisy_track
 from malinv import Track, fit
-from malinv.fitting import cramer_rao
-from malinv.simulation import default_times
+from malinv.dynamics.simulation import default_times
+from malinv.planning.bounds import cramer_rao
 
 INCH = 0.0254
 

@@ -10,7 +10,8 @@ import pytest
 from scipy.integrate import quad
 from scipy.optimize import brentq
 
-from malinv import cli, units, validation
+from malinv import cli, units
+from malinv.reproduction import validation
 
 KEYS = {
     "case",

@@ -22,34 +22,70 @@ The public API (imported on first use, so that a command loads only what it need
 from __future__ import annotations
 
 from importlib import import_module
+from typing import TYPE_CHECKING
 
-__version__ = "0.2.0"
+from ._version import __version__ as __version__
+
+if TYPE_CHECKING:  # what type checkers and IDEs see; at run time each loads on first use
+    from .batch import BatchResult, fit_many
+    from .dynamics.missile import Missile, load_missile, read_eng
+    from .dynamics.simulation import SimulationResult, simulate
+    from .errors import ComputationError, InputError, MalinvWarning
+    from .estimation.filtering import FilterOptions, FilterResult, filter  # noqa: F401
+    from .estimation.fitting import FitOptions, fit
+    from .estimation.result import Estimate, FitResult
+    from .io.track import Track, read_track, write_track
+    from .planning.design import design
+    from .planning.study import study
 
 _EXPORTS = {
+    "BatchResult": "batch",
+    "fit_many": "batch",
+    "Missile": "dynamics.missile",
+    "load_missile": "dynamics.missile",
+    "read_eng": "dynamics.missile",
+    "SimulationResult": "dynamics.simulation",
+    "simulate": "dynamics.simulation",
     "ComputationError": "errors",
     "InputError": "errors",
     "MalinvWarning": "errors",
-    "Estimate": "result",
-    "FitResult": "result",
-    "FitOptions": "fitting",
-    "fit": "fitting",
-    "FilterOptions": "filtering",
-    "FilterResult": "filtering",
-    "filter": "filtering",
-    "BatchResult": "batch",
-    "design": "planning",
-    "study": "studies",
-    "fit_many": "batch",
-    "Missile": "missile",
-    "load_missile": "missile",
-    "read_eng": "missile",
-    "SimulationResult": "simulation",
-    "simulate": "simulation",
-    "Track": "track",
-    "read_track": "track",
-    "write_track": "track",
+    "FilterOptions": "estimation.filtering",
+    "FilterResult": "estimation.filtering",
+    "filter": "estimation.filtering",
+    "FitOptions": "estimation.fitting",
+    "fit": "estimation.fitting",
+    "Estimate": "estimation.result",
+    "FitResult": "estimation.result",
+    "Track": "io.track",
+    "read_track": "io.track",
+    "write_track": "io.track",
+    "design": "planning.design",
+    "study": "planning.study",
 }
-__all__ = sorted(_EXPORTS)
+# ``from malinv import *`` leaves the builtin ``filter`` alone: use ``malinv.filter``.
+__all__ = [
+    "BatchResult",
+    "ComputationError",
+    "Estimate",
+    "FilterOptions",
+    "FilterResult",
+    "FitOptions",
+    "FitResult",
+    "InputError",
+    "MalinvWarning",
+    "Missile",
+    "SimulationResult",
+    "Track",
+    "design",
+    "fit",
+    "fit_many",
+    "load_missile",
+    "read_eng",
+    "read_track",
+    "simulate",
+    "study",
+    "write_track",
+]
 
 
 def __getattr__(name: str) -> object:

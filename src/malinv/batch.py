@@ -67,7 +67,7 @@ class Settings:
 
     def identity(self) -> str:
         """The options as text, for a track's key (a missile by its contents)."""
-        from . import __version__
+        from ._version import __version__
 
         missile = self.missile
         if missile is not None and not isinstance(missile, str):
@@ -89,10 +89,10 @@ class Settings:
             "thrust": self.thrust, "noise": self.noise, "spin_range": self.spin_range,
         }  # fmt: skip
         if self.estimator == "filter":
-            from .filtering import filter as run_filter
+            from .estimation.filtering import filter as run_filter
 
             return run_filter(track, **kwargs)
-        from .fitting import fit
+        from .estimation.fitting import fit
 
         return fit(track, loss=self.loss, units=self.units,
                    inertia_rate_terms=self.inertia_rate_terms, **kwargs)  # fmt: skip
@@ -107,7 +107,7 @@ def missile_digest(missile) -> str:
     salted per process)."""
     from dataclasses import fields as dc_fields
 
-    from .missile import Table
+    from .dynamics.missile import Table
 
     h = hashlib.sha256()
     for f in dc_fields(missile):
@@ -196,7 +196,7 @@ def _single_thread() -> None:
 
 def _worker_init() -> None:
     """A local pool worker: one BLAS thread, the model loaded before the first track."""
-    from . import _compiled
+    from .dynamics import _compiled
 
     _single_thread()
     _compiled.load()
@@ -239,9 +239,9 @@ def _run_many(payloads: list, settings: Settings) -> list[dict[str, str]]:
 def _shipped(item, key: str, settings: Settings):
     """A track read here, for a worker that may not see this filesystem: the Track
     and a log's own missile file, or the error row of a track that cannot be read."""
-    from .logs import log_missile
-    from .missile import load_missile
-    from .track import Track, read_track
+    from .dynamics.missile import load_missile
+    from .estimation.logs import log_missile
+    from .io.track import Track, read_track
 
     label = label_of(item)
     started = time.perf_counter()
@@ -282,7 +282,7 @@ class BatchResult:
         """The CSV text (written atomically to ``path`` too, when given)."""
         text = format_rows(self.rows)
         if path is not None:
-            from .fileio import atomic_write_text
+            from .io.fileio import atomic_write_text
 
             atomic_write_text(path, text)
         return text
@@ -344,7 +344,7 @@ class Output:
         if exists:
             self._read()
         else:
-            from .fileio import atomic_write_text
+            from .io.fileio import atomic_write_text
 
             atomic_write_text(self.path, format_rows([]))
         self.fd = os.open(self.path, os.O_WRONLY | os.O_APPEND)
@@ -352,7 +352,7 @@ class Output:
     def _read(self) -> None:
         """The rows already there; a last line cut by a kill is dropped (the file is
         rewritten without it before anything is appended)."""
-        from .fileio import atomic_write_text
+        from .io.fileio import atomic_write_text
 
         data = self.path.read_bytes()
         complete = data[: data.rfind(b"\n") + 1]
@@ -381,7 +381,7 @@ class Output:
 
     def finish(self, rows: list[dict[str, str]], keys: list[str]) -> None:
         """Rewrite in input order; rows of other tracks already there are kept after."""
-        from .fileio import atomic_write_text
+        from .io.fileio import atomic_write_text
 
         os.close(self.fd)
         mine = set(keys)
@@ -415,8 +415,8 @@ def _progress_bar(total: int, progress) -> Callable[[dict[str, str]], None] | No
 
 def _check(settings: Settings) -> None:
     """Bad options fail once, before the batch (not as an error row per track)."""
-    from .fitting import LOSSES
-    from .logs import THRUST_MODES
+    from .estimation.fitting import LOSSES
+    from .estimation.logs import THRUST_MODES
     from .parameters import check_value, expand_names
 
     if settings.estimator not in ESTIMATORS:
@@ -458,7 +458,7 @@ def fit_many(
     Parameters
     ----------
     tracks
-        Paths (str or Path) and :class:`~malinv.track.Track` objects, mixed as you like.
+        Paths (str or Path) and :class:`~malinv.io.track.Track` objects, mixed as you like.
     missile, free, fixed, loss, thrust, noise, spin_range, units, inertia_rate_terms
         As for :func:`malinv.fit` (the filter ignores ``loss``, ``units`` and
         ``inertia_rate_terms``). A missile given by name or path is loaded once here.
@@ -490,7 +490,7 @@ def fit_many(
     KeyboardInterrupt
         After Ctrl-C, with every finished row kept in ``output``.
     """
-    from .missile import load_missile
+    from .dynamics.missile import load_missile
 
     if missile is not None:
         missile = load_missile(missile)

@@ -201,7 +201,7 @@ def _estimator_args(p: argparse.ArgumentParser, loss: bool) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (flags as in CONVENTIONS.md)."""
-    from . import __version__
+    from ._version import __version__
 
     parser = _Parser(prog="malinv", description="Thrust malalignment from nozzle tracks.")
     parser.add_argument("--version", action="version", version=f"malinv {__version__}")
@@ -323,9 +323,9 @@ def build_parser() -> argparse.ArgumentParser:
 def _cmd_simulate(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from .missile import load_missile
-    from .simulation import default_times, simulate
-    from .track import write_track
+    from .dynamics.missile import load_missile
+    from .dynamics.simulation import default_times, simulate
+    from .io.track import write_track
     from .units import length_factor
 
     missile = load_missile(args.missile)
@@ -393,9 +393,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_fit(args: argparse.Namespace) -> int:
-    from .fileio import check_targets, write_all
-    from .fitting import fit
-    from .plots import fit_figure_writer
+    from .estimation.fitting import fit
+    from .io.fileio import check_targets, write_all
+    from .presentation.plots import fit_figure_writer
 
     result = fit(
         args.track,
@@ -453,8 +453,8 @@ def _follow(args: argparse.Namespace, kwargs: dict):
     import time
 
     from .errors import IncompleteTrack
-    from .filtering import filter as run_filter
-    from .track import read_track
+    from .estimation.filtering import filter as run_filter
+    from .io.track import read_track
 
     path = Path(args.log)
     stream = sys.stderr if args.json else sys.stdout
@@ -495,10 +495,10 @@ def _follow(args: argparse.Namespace, kwargs: dict):
 
 
 def _cmd_filter(args: argparse.Namespace) -> int:
-    from .fileio import check_targets, write_all
-    from .filtering import filter as run_filter
-    from .filtering import format_history
-    from .plots import filter_figure_writer
+    from .estimation.filtering import filter as run_filter
+    from .estimation.filtering import format_history
+    from .io.fileio import check_targets, write_all
+    from .presentation.plots import filter_figure_writer
 
     kwargs = _fit_arguments(args)
     inputs = [p for p in (args.log, args.missile) if p]
@@ -515,7 +515,7 @@ def _cmd_filter(args: argparse.Namespace) -> int:
         history = format_history(result)
         writers.append((args.history, lambda tmp: tmp.write_text(history, encoding="utf-8")))
     if args.plot is not None:
-        from .fitting import fit
+        from .estimation.fitting import fit
 
         fitted = fit(args.log, **{k: v for k, v in kwargs.items()})
         writers.append((args.plot, filter_figure_writer(result, fitted, plot_format(args.plot))))
@@ -526,7 +526,7 @@ def _cmd_filter(args: argparse.Namespace) -> int:
 
 def _cmd_batch(args: argparse.Namespace) -> int:
     from .batch import expand_inputs, fit_many
-    from .fileio import check_targets
+    from .io.fileio import check_targets
 
     kwargs = _fit_arguments(args)
     tracks = expand_inputs(args.tracks, exclude=(args.output,))
@@ -589,7 +589,7 @@ def _executor(address: str | None):
 
 
 def _write_json_and_plot(args, text: str, plot_writer=None, inputs=()) -> None:
-    from .fileio import check_targets, write_all
+    from .io.fileio import check_targets, write_all
 
     writers = []
     if args.output is not None:
@@ -601,7 +601,7 @@ def _write_json_and_plot(args, text: str, plot_writer=None, inputs=()) -> None:
 
 
 def _cmd_design(args: argparse.Namespace) -> int:
-    from .planning import design, parse_sizes
+    from .planning.design import design, parse_sizes
 
     if args.plot is not None:
         plot_format(args.plot)
@@ -622,7 +622,7 @@ def _cmd_design(args: argparse.Namespace) -> int:
     text = dumps(result.to_dict())
     writer = None
     if args.plot is not None:
-        from .plots import design_figure_writer
+        from .presentation.plots import design_figure_writer
 
         writer = design_figure_writer(result, plot_format(args.plot))
     _write_json_and_plot(args, text, writer, [args.missile])
@@ -631,8 +631,8 @@ def _cmd_design(args: argparse.Namespace) -> int:
 
 
 def _cmd_study(args: argparse.Namespace) -> int:
-    from .planning import parse_sizes
-    from .studies import study
+    from .planning.design import parse_sizes
+    from .planning.study import study
 
     client, executor = _executor(args.scheduler)
     try:
@@ -676,7 +676,7 @@ def _jobs(text: str) -> int:
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
-    from .validation import format_table, validate
+    from .reproduction.validation import format_table, validate
 
     rows = validate()
     print(dumps(rows) if args.json else format_table(rows))
@@ -684,14 +684,14 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 
 
 def _cmd_listing(args: argparse.Namespace) -> int:
-    from .listing import listing_csv
+    from .reproduction.listing import listing_csv
 
     sys.stdout.write(listing_csv(args.alpha, args.spin))
     return 0
 
 
 def _cmd_curves(args: argparse.Namespace) -> int:
-    from .curves import make_curves
+    from .reproduction.curves import make_curves
 
     paths = make_curves(Path(args.out), units=args.units)
     for path in paths:
@@ -700,7 +700,7 @@ def _cmd_curves(args: argparse.Namespace) -> int:
 
 
 def _cmd_cache(args: argparse.Namespace) -> int:
-    from . import _compiled
+    from .dynamics import _compiled
 
     if args.action == "clean":
         for path in _compiled.clean_cache(keep_current=not args.all):

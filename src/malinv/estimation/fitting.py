@@ -1,0 +1,236 @@
+"""Estimate the malalignment from a nozzle track: nonlinear least squares, no guess needed.
+
+The fit (``docs/fitting.md`` tells it with pictures) runs on the shared estimation
+layer:
+
+1. **Prepare** the track (:func:`malinv.estimation.pipeline.prepare`).
+2. **Search in stages** (:class:`malinv.estimation.search.Search`): the template scan
+   proposes starting points, around zero and the strongest spectral line first.
+3. **Local fits**: Levenberg-Marquardt with the exact Jacobian
+   (:mod:`malinv.estimation.lsq`) on the full track from the best basins, first at the
+   scan's coarser accuracy, then the best polished at full accuracy.
+4. **Trust, or search further**: when the best fit does not describe the track, or
+   could be in a wrong basin of the spin without it showing
+   (:meth:`~malinv.estimation.search.Search.trusted`), the next stage: the other
+   spectral lines, then the whole spin range on the full track.
+5. **Finish** (:func:`malinv.estimation.pipeline.finish`): the uncertainty, the
+   calibrated detection, identifiability, the result.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..dynamics.integrator import StepControl
+from ..dynamics.missile import Missile, load_missile
+from ..dynamics.simulation import Setup
+from ..errors import ComputationError, InputError
+from ..io.track import Track
+from ..parameters import MAX_SPIN_REV_S, canonical
+from . import lsq
+from .pipeline import Outcome, finish, prepare
+from .problem import TrackProblem, resolve_parameters
+from .result import FitResult
+from .scan import Candidate
+from .search import STAGES, Search
+from .uncertainty import analyse, noise_from_differences
+
+LOSSES = lsq.LOSSES
+N_LOCAL = 3
+COARSE_CONTROL = StepControl(h_max_s=0.02, max_turn_rad=0.6)  # about 1e-7 of the track
+COARSE_TOLERANCES = {"xtol": 1e-6, "ftol": 1e-7, "max_iterations": 40}
+LOCAL_COST_FACTOR = 2.0
+
+
+@dataclass
+class FitOptions:
+    """Options of :func:`fit` that rarely need changing.
+
+    Attributes
+    ----------
+    hac
+        Also compute intervals corrected for correlated residuals (Newey-West).
+    control
+        Step control of the integrator (default: the model's choice).
+    exhaustive
+        Always scan the whole spin range (the search does when it must).
+    """
+
+    hac: bool = True
+    control: StepControl | None = None
+    exhaustive: bool = False
+
+
+class _LocalFits:
+    """The fit's local solves from a search's candidates; keeps the best solution."""
+
+    def __init__(self, search: Search, loss: str, f_scale: float) -> None:
+        self.problem = search.problem
+        self.lower, self.upper = search.lower, search.upper
+        self.loss, self.f_scale = loss, f_scale
+        self.coarse = TrackProblem.sharing(self.problem, COARSE_CONTROL)
+        self.solution: lsq.Solution | None = None
+        self.n_starts = 0
+
+    def _solve(self, problem: TrackProblem, x0: np.ndarray, **tolerances) -> lsq.Solution | None:
+        try:
+            return lsq.solve(
+                problem.residual, problem.residual_and_jacobian, x0, self.lower, self.upper,
+                self.loss, self.f_scale, **tolerances,
+            )  # fmt: skip
+        except FloatingPointError:
+            return None
+
+    def run(self, candidates: list[Candidate]) -> None:
+        """Levenberg-Marquardt on the full track from the best candidates: each at the
+        scan's accuracy, then the best of them polished at the full accuracy."""
+        if not candidates:
+            return
+        best = candidates[0].cost
+        chosen = [c for c in candidates if c.cost <= LOCAL_COST_FACTOR * best + 1e-300]
+        rough = []
+        for cand in chosen[:N_LOCAL]:
+            self.n_starts += 1
+            sol = self._solve(self.coarse, self.problem.vector(cand.values), **COARSE_TOLERANCES)
+            if sol is not None:
+                rough.append(sol)
+        if not rough:
+            return
+        start = min(rough, key=lambda sol: sol.cost).x.copy()
+        del rough, sol  # a solution holds the residuals and the Jacobian: free them
+        sol = self._solve(self.problem, start)
+        if sol is not None and (self.solution is None or sol.cost < self.solution.cost):
+            self.solution = sol
+
+
+def local_fit(
+    track: Track,
+    start: dict[str, float],
+    missile: Missile | str = "report-typical",
+    free: tuple[str, ...] | list[str] = (),
+    fixed: dict[str, float] | None = None,
+    loss: str = "linear",
+    units: str = "consistent",
+    inertia_rate_terms: bool = False,
+    control: StepControl | None = None,
+) -> lsq.Solution:
+    """A local least-squares fit from ``start`` (no search): what a fit started at a
+    given point reaches. Arguments as for :func:`fit`; ``start`` gives values (SI,
+    spin in rev/s) for the free parameters it names, the rest start at defaults.
+
+    Returns the solver's :class:`~malinv.estimation.lsq.Solution` (its ``cost`` is half the sum
+    of squared residuals in m^2).
+    """
+    free_names, values = resolve_parameters(track, free, fixed)
+    values.update({k: float(v) for k, v in start.items() if k in free_names})
+    setup = Setup(load_missile(missile), units, inertia_rate_terms)
+    problem = TrackProblem(setup, track.t, track.x, track.y, free_names, values, control)
+    sigma = noise_from_differences(np.stack([track.x, track.y], axis=1))
+    lower, upper = problem.bounds((-MAX_SPIN_REV_S, MAX_SPIN_REV_S))
+    return lsq.solve(
+        problem.residual, problem.residual_and_jacobian, problem.vector(values), lower, upper,
+        loss, 2.0 * max(sigma, 1e-12),
+    )  # fmt: skip
+
+
+def fit(
+    track: Track | str | Path,
+    missile: Missile | str | None = None,
+    free: tuple[str, ...] | list[str] = (),
+    fixed: dict[str, float] | None = None,
+    loss: str = "linear",
+    units: str = "consistent",
+    inertia_rate_terms: bool = False,
+    noise: float | None = None,
+    spin_range: tuple[float, float] | None = None,
+    thrust: str = "auto",
+    options: FitOptions | None = None,
+) -> FitResult:
+    """Fit the forward model to a nozzle track or a test-stand log.
+
+    Parameters
+    ----------
+    track
+        A :class:`~malinv.io.track.Track` or a path to a track CSV.
+    missile
+        Missile (or bundled name / TOML path) that was fired; default: the log's
+        ``# missile:`` line, else ``report-typical``.
+    free
+        Parameters to estimate besides the default alpha, phase and spin:
+        ``ignition_time``, ``offset`` (both ``offset_x`` and ``offset_y``),
+        ``thrust_scale``.
+    fixed
+        Parameters held at a value (removed from the free set), e.g.
+        ``{"spin": 5.0}``. Units: rad, rev/s, s, the track's length unit, 1.
+    loss
+        ``"linear"`` (least squares, the default: maximum likelihood for Gaussian
+        noise, with the intervals that go with it), ``"soft_l1"`` or ``"huber"``
+        (robust against camera glitches; their scale is set from the noise level).
+    units
+        ``"consistent"`` or ``"report"`` model arithmetic.
+    inertia_rate_terms
+        Include the report's dI/dt terms.
+    noise
+        The camera's noise sigma, in the track's length unit, if known: the fit then
+        warns when the residuals are much larger.
+    spin_range
+        (low, high) rev/s to search; default +-50 rev/s, or around a log's
+        tachometer. A narrower range (the stand's set spin) makes detection more
+        sensitive and the upper limit tighter.
+    thrust
+        ``"auto"`` (the log's thrust column when it has one), ``"measured"`` or
+        ``"nominal"`` (the missile's curve): see :mod:`malinv.estimation.logs`. With the measured
+        thrust the ignition time is the log's trigger or the measured onset (not
+        free), and the load cell's noise is added to the covariance.
+    options
+        :class:`FitOptions`.
+
+    Returns
+    -------
+    FitResult
+        See :class:`malinv.estimation.result.FitResult`.
+
+    Raises
+    ------
+    InputError
+        Unknown parameter names, a bad loss or value, or a bad track.
+    ComputationError
+        If no start gives a finite fit.
+    """
+    started = time.perf_counter()
+    opts = options or FitOptions()
+    if loss not in LOSSES:
+        raise InputError("fit", "loss", f"expected one of {', '.join(LOSSES)}, got {loss!r}")
+    prep = prepare(
+        track, missile, free, fixed, units, inertia_rate_terms, noise, spin_range, thrust,
+        opts.control,
+    )  # fmt: skip
+    problem, s = prep.problem, prep.search
+    fits = _LocalFits(s, loss, prep.f_scale)
+    # The stages in turn until a fit can be trusted (the last is always taken).
+    for stage in STAGES[-1:] if opts.exhaustive else STAGES:
+        fits.run(s.candidates(stage))
+        sol = fits.solution
+        if sol is None:
+            continue
+        fit_ok = s.verdict(sol.residual, sol.x)
+        if s.field is not None or s.trusted(sol.residual, fit_ok):
+            break
+    if fits.solution is None:
+        raise ComputationError("no starting point gave a finite model track")
+    values_hat = canonical(problem.full(sol.x), "phase" in problem.free)
+    residual, jac = sol.residual, sol.jacobian
+    if values_hat["alpha"] != problem.full(sol.x)["alpha"]:
+        # The Jacobian at the canonical point (alpha >= 0) for the covariance.
+        residual, jac = problem.residual_and_jacobian(problem.vector(values_hat))
+    scale = max(float(np.max(np.abs(problem.data))), float(np.max(np.abs(residual))), 1e-9)
+    unc = analyse(problem.free, jac, residual, problem.n, loss, prep.f_scale, opts.hac, scale)
+    outcome = Outcome(
+        values_hat, unc, residual, jac, fit_ok, sol.converged, sol.message, "least_squares",
+        fits.n_starts, problem.n_residual + problem.n_jacobian, loss, opts.hac,
+    )  # fmt: skip
+    return finish(prep, outcome, started)

@@ -1,0 +1,179 @@
+"""The global search both estimators start from: staged scans of the spin, and trust.
+
+Built on the template scan (:mod:`malinv.estimation.scan`), a :class:`Search` proposes
+starting points in stages, cheapest first:
+
+- stage 0: trial spins around zero and the strongest line of the track's spectrum
+  (and its aliases), on the burn window;
+- stage 1: around the spectrum's other lines;
+- stage 2: the whole spin range, on the full track, keeping the null field that the
+  detection calibrates against (:mod:`malinv.estimation.detection`).
+
+With the spin fixed, stage 0 is the full-track scan at that spin (with its field)
+and the other stages are empty. An estimator moves to the next stage until its
+estimate can be trusted (:meth:`Search.trusted`): it describes the track
+(:mod:`malinv.estimation.goodness`) and leaves no wobble of another basin.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..dynamics.missile import Missile
+from ..parameters import MAX_SPIN_REV_S
+from . import goodness, scan
+from .problem import TrackProblem
+
+STAGES = (0, 1, 2)
+TRUST_LINE_P = 0.01
+WOBBLE_TRUST = 200.0
+
+
+class Search:
+    """The staged search over one track problem (see the module docstring).
+
+    Parameters
+    ----------
+    problem
+        The track problem.
+    missile
+        The missile driving the model (its burn sets the scan's windows).
+    sigma_d
+        The camera noise estimated from the track's differences, m.
+    spin_range
+        (low, high) rev/s to search.
+    stated_noise
+        The camera noise the user stated, m, or None.
+    length_m, length_unit
+        The track's length unit, in metres and by name (for the verdicts' text).
+
+    Attributes
+    ----------
+    ignitions
+        Trial ignition times, s (one value when the ignition is known).
+    ignition_free
+        Whether the ignition time is free.
+    fast_index
+        The samples of the fast stages' scans.
+    field, field_scanner
+        The null field of the stage-2 scan and the scanner that made it (None
+        before that scan).
+    lower, upper
+        Bounds of the free parameters.
+    """
+
+    def __init__(
+        self,
+        problem: TrackProblem,
+        missile: Missile,
+        sigma_d: float,
+        spin_range: tuple[float, float],
+        stated_noise: float | None = None,
+        length_m: float = 1.0,
+        length_unit: str = "m",
+    ) -> None:
+        self.problem = problem
+        self.spin_range = spin_range
+        self.stated_noise = stated_noise
+        self.length_m, self.length_unit = length_m, length_unit
+        self.lower, self.upper = problem.bounds(spin_range)
+        t, n = problem.t, problem.n
+        self.z = problem.data[:n] + 1j * problem.data[n:]
+        self.ignition_free = "ignition_time" in problem.free
+        self.ignitions = scan.ignition_grid(
+            t, self.z, sigma_d, problem.values["ignition_time"], self.ignition_free
+        )
+        self.burn = missile.burn_s[1] - missile.burn_s[0]
+        if self.ignition_free and problem.setup.ideal:  # the ignition may be anywhere
+            window = np.arange(n)
+        else:
+            end = min(float(t[-1]), float(self.ignitions.max()) + self.burn + 0.25)
+            window = np.flatnonzero(t <= end)
+        self.fast_index = window[scan.subsample(len(window), scan.SCAN_SAMPLES)]
+        self.field: scan.Field | None = None
+        self.field_scanner: scan.Scanner | None = None
+        self._fast: scan.Scanner | None = None
+        self._centres: list[float] = []
+
+    def scanner(self, index: np.ndarray, grid_cap: int) -> scan.Scanner:
+        """A template scanner over the samples ``index``."""
+        p = self.problem
+        return scan.Scanner(
+            p.setup, p.t[index], self.z[index], p.free, p.values, self.ignitions, self.burn,
+            self.ignition_free, grid_cap,
+        )  # fmt: skip
+
+    def burn_window(self) -> tuple[float, float]:
+        """The track's time span where the thrust can act (s)."""
+        start = float(self.ignitions.min())
+        return (start, start + self.burn + 0.25 + float(np.ptp(self.ignitions)))
+
+    def candidates(
+        self, stage: int, count: int = scan.N_BASINS, refine: bool = True
+    ) -> list[scan.Candidate]:
+        """Starting points of ``stage`` (0, 1 or 2; see the module docstring), best
+        first, one per basin of the spin, at most ``count``; each refined on finer
+        spin grids when ``refine``. Empty when the stage has nothing to try."""
+        p = self.problem
+        if "spin" not in p.free:
+            return self._full_scan(count) if stage == 0 else []
+        if stage == 2:
+            return self._full_scan(count, refine)
+        if self._fast is None:
+            self._fast = self.scanner(self.fast_index, scan.FAST_GRID)
+            self._centres = self._fast.centres(MAX_SPIN_REV_S, self.burn_window())
+        centres = self._centres[:2] if stage == 0 else self._centres[2:]
+        spins = self._fast.window_spins(centres, self.spin_range)
+        if len(spins) == 0:
+            return []
+        return self._fast.basins(self._fast.profile(spins), self.spin_range, count, refine)
+
+    def _full_scan(self, count: int, refine: bool = True) -> list[scan.Candidate]:
+        """The whole spin range (or the fixed spin) on the full track; keeps the field."""
+        p = self.problem
+        index = scan.subsample(p.n, scan.EXHAUSTIVE_SAMPLES)
+        scanner = self.scanner(index, scan.EXHAUSTIVE_GRID)
+        if "spin" in p.free:
+            spins = scanner.spin_grid(*self.spin_range)
+        else:
+            spins = np.array([p.values["spin"]])
+        found = scanner.profile(spins, field=True)
+        self.field, self.field_scanner = found.field, scanner
+        if "spin" in p.free:
+            return scanner.basins(found, self.spin_range, count, refine)
+        return [found.candidates[int(np.argmin(found.cost))]]
+
+    def verdict(self, residual: np.ndarray, x: np.ndarray) -> goodness.Goodness:
+        """Goodness of fit of the residuals (m) at the free parameters ``x``."""
+        p = self.problem
+        dof = max(2 * p.n - len(p.free), 1)
+        sigma = math.sqrt(float(residual @ residual) / dof)
+        return goodness.assess(
+            p.t, residual, p.n, dof, sigma, self.stated_noise,
+            p.on_bound(x, self.lower, self.upper), self.length_m, self.length_unit,
+        )  # fmt: skip
+
+    def trusted(self, residual: np.ndarray, verdict: goodness.Goodness) -> bool:
+        """Whether an estimate (its ``residual``, m) can be taken for the global optimum.
+
+        A fit in the wrong basin of the spin leaves the true spiral's wobble in the
+        residual, where the periodic-residue test finds it once it holds about 50
+        noise variances. So the estimate is trusted when it describes the track, its
+        residual shows no line even at the loose ``TRUST_LINE_P``, and its own wobble
+        (which a wrong basin would leave behind) holds at least ``WOBBLE_TRUST``
+        noise variances.
+        """
+        if not verdict.ok or (verdict.line_p is not None and verdict.line_p < TRUST_LINE_P):
+            return False
+        p = self.problem
+        n = p.n
+        model = residual + p.data
+        lo, hi = self.burn_window()
+        inside = (p.t >= lo) & (p.t <= hi)
+        z = model[:n][inside] + 1j * model[n:][inside]
+        rss0, _ = p.null_rss()
+        rss1 = float(residual @ residual)
+        snr = (rss0 - rss1) / max(rss1 / max(2 * n - len(p.free), 1), 1e-300)
+        return snr * scan.wobble_fraction(p.t[inside], z) >= WOBBLE_TRUST

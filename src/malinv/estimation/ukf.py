@@ -1,0 +1,361 @@
+"""The unscented Kalman filter's mechanics: state layout, one pass over a track.
+
+The state is the attitude as an error rotation about a reference quaternion (a
+rotation vector in the body frame, so no 4-vector sits in the covariance), the body
+rates, the malalignment as ``a = alpha cos(phase)``, ``b = alpha sin(phase)`` (no phase
+wrap, no singularity at alpha = 0) and the optional free parameters (ignition time,
+thrust scale, offsets). Each step is filterpy's ``UnscentedKalmanFilter`` with
+``MerweScaledSigmaPoints``: predict (every sigma point advanced by the stepping model
+across any thrust and mass knots, the errors taken about the propagated central
+point), update with the nozzle X, Y, then the mean attitude error folded into the
+reference and zeroed. P is symmetrised every step and a process-noise floor keeps it
+positive definite.
+
+Two implementations, held equal by the tests: :func:`run_fast`, the whole loop in the
+compiled driver (``malinv_ukf`` in ``_driver.c``), and :func:`run_filterpy`, stock
+filterpy calling the model once per sigma point (the reference, and the fallback
+without a C compiler).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..dynamics import _compiled
+from ..dynamics.integrator import DEFAULT_CONTROL, StepControl
+from ..dynamics.integrator import pointer as ptr
+from ..dynamics.simulation import Setup, advance
+from ..errors import ComputationError
+
+ATTITUDE = ("e_x", "e_y", "e_z")
+RATES = ("w_x", "w_y", "w_z")
+EXTRAS = ("ignition_time", "thrust_scale", "offset_x", "offset_y")
+N_CORE = 8  # attitude error, rates, a, b
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Which optional parameters are states, and the values of the others.
+
+    Attributes
+    ----------
+    extras
+        The optional free parameters in the state, in :data:`EXTRAS` order, then
+        ``"spin"`` (the initial spin, rev/s: a constant the dynamics do not use, for a
+        stand whose roll rate changes, so that the filter still estimates where it
+        started).
+    fixed
+        Values (SI) of ``ignition_time, thrust_scale, offset_x, offset_y`` when not
+        states.
+    """
+
+    extras: tuple[str, ...]
+    fixed: tuple[float, float, float, float]
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """State names, in order."""
+        return (*ATTITUDE, *RATES, "a", "b", *self.extras)
+
+    @property
+    def n(self) -> int:
+        """State dimension."""
+        return N_CORE + len(self.extras)
+
+    def index(self, name: str) -> int:
+        """State index of ``name``."""
+        return self.names.index(name)
+
+    def codes(self) -> np.ndarray:
+        """The driver's layout: state indices of a, b and each extra (-1 if fixed)."""
+        idx = [6, 7] + [self.index(e) if e in self.extras else -1 for e in EXTRAS]
+        return np.array(idx, dtype=np.int32)
+
+    def params(self, s: np.ndarray) -> np.ndarray:
+        """Step parameters (alpha, phase, ignition time, thrust scale) of state ``s``."""
+        a, b = s[6], s[7]
+        value = dict(zip(EXTRAS, self.fixed, strict=True))
+        value.update({e: s[self.index(e)] for e in self.extras if e in EXTRAS})
+        return np.array([math.hypot(a, b), math.atan2(b, a), value["ignition_time"],
+                         value["thrust_scale"]])  # fmt: skip
+
+    def offsets(self, s: np.ndarray) -> tuple[float, float]:
+        """Track offsets (m) of state ``s``."""
+        ox = s[self.index("offset_x")] if "offset_x" in self.extras else self.fixed[2]
+        oy = s[self.index("offset_y")] if "offset_y" in self.extras else self.fixed[3]
+        return float(ox), float(oy)
+
+
+@dataclass(frozen=True)
+class Tuning:
+    """The filter's constants.
+
+    Attributes
+    ----------
+    alpha, beta, kappa
+        Merwe's sigma-point spread and weights (kappa = 3 - n when None).
+    floor
+        Process-noise floor per step, as a fraction of each prior variance.
+    """
+
+    alpha: float = 0.5
+    beta: float = 2.0
+    kappa: float | None = None
+    floor: float = 1e-12
+
+    def ut(self, n: int) -> tuple[float, float, float]:
+        """(alpha, beta, kappa) for a state of dimension ``n``."""
+        return self.alpha, self.beta, 3.0 - n if self.kappa is None else self.kappa
+
+
+@dataclass(frozen=True)
+class Pass:
+    """One pass of the filter over a track.
+
+    Attributes
+    ----------
+    x, P
+        State (n, N) and covariance (n, N, N) after each sample (SI units).
+    innovation, S
+        Measured minus predicted nozzle X, Y (n, 2), m, and the innovation covariance
+        (n, 2, 2), m^2; NaN at dropouts.
+    nis
+        Normalised innovation squared per sample (NaN at dropouts).
+    x_end, P_end, q_end
+        The final state, covariance and reference quaternion.
+    n_steps
+        Model substeps taken.
+    """
+
+    x: np.ndarray
+    P: np.ndarray
+    innovation: np.ndarray
+    S: np.ndarray
+    nis: np.ndarray
+    x_end: np.ndarray
+    P_end: np.ndarray
+    q_end: np.ndarray
+    n_steps: int
+
+    @property
+    def log_likelihood(self) -> float:
+        """Sum over updates of log N(innovation; 0, S): the data's likelihood under
+        this pass's model and start."""
+        ok = ~np.isnan(self.nis)
+        det = self.S[ok, 0, 0] * self.S[ok, 1, 1] - self.S[ok, 0, 1] ** 2
+        return float(-0.5 * np.sum(self.nis[ok] + np.log(det) + 2 * math.log(2 * math.pi)))
+
+
+def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    w0, x0, y0, z0 = a
+    w1, x1, y1, z1 = b
+    return np.array([
+        w0 * w1 - x0 * x1 - y0 * y1 - z0 * z1,
+        w0 * x1 + x0 * w1 + y0 * z1 - z0 * y1,
+        w0 * y1 - x0 * z1 + y0 * w1 + z0 * x1,
+        w0 * z1 + x0 * y1 - y0 * x1 + z0 * w1,
+    ])  # fmt: skip
+
+
+def qexp(e: np.ndarray) -> np.ndarray:
+    """The quaternion (w, x, y, z) of rotation vector ``e`` (rad)."""
+    th = math.sqrt(float(e[0] ** 2 + e[1] ** 2 + e[2] ** 2))
+    k = 0.5 - th * th / 48.0 if th < 1e-8 else math.sin(0.5 * th) / th
+    return np.array([math.cos(0.5 * th), k * e[0], k * e[1], k * e[2]])
+
+
+def qlog(q: np.ndarray) -> np.ndarray:
+    """The rotation vector (rad) of quaternion ``q``, the shorter way round."""
+    sgn = -1.0 if q[0] < 0 else 1.0
+    w, s = sgn * q[0], math.sqrt(float(q[1] ** 2 + q[2] ** 2 + q[3] ** 2))
+    k = 2.0 / w if s < 1e-8 else 2.0 * math.atan2(s, w) / s
+    return sgn * k * np.asarray(q[1:], float)
+
+
+def _conj(q: np.ndarray) -> np.ndarray:
+    return np.array([q[0], -q[1], -q[2], -q[3]])
+
+
+def _check(t: np.ndarray, meas: np.ndarray, x0: np.ndarray, P0: np.ndarray) -> None:
+    if len(t) == 0 or meas.shape != (len(t), 2):
+        raise ValueError("ukf: t (n,) and measurements (n, 2) are needed")
+    if np.any(x0[:3] != 0):
+        raise ValueError("ukf: the prior's attitude error must be zero")
+    if P0.shape != (len(x0), len(x0)):
+        raise ValueError("ukf: P0 must be (n, n)")
+
+
+def _failure(status: int, t: float) -> ComputationError:
+    what = {
+        1: "the state or its covariance is no longer finite",
+        2: "the motion needs too many integration steps",
+        5: "the covariance lost positive definiteness",
+        6: "the innovation covariance is singular",
+    }.get(status, f"the compiled filter failed (status {status})")
+    return ComputationError(
+        f"the filter failed at t = {t:.6g} s: {what} (the model cannot follow the log "
+        "from this start: check the missile and the log)"
+    )
+
+
+def run_fast(
+    setup: Setup,
+    layout: Layout,
+    t: np.ndarray,
+    meas: np.ndarray,
+    x0: np.ndarray,
+    P0: np.ndarray,
+    q0: np.ndarray,
+    R: np.ndarray,
+    tuning: Tuning = Tuning(),
+    t_start: float = 0.0,
+    control: StepControl = DEFAULT_CONTROL,
+    floor: np.ndarray | None = None,
+) -> Pass:
+    """One pass in the compiled driver.
+
+    Parameters
+    ----------
+    setup, layout
+        The run and the state's layout.
+    t, meas
+        Sample times (s) and nozzle X, Y (n, 2), m (NaN: a dropout, predict only).
+    x0, P0, q0
+        The prior at ``t_start``: state (zero attitude error), covariance, reference
+        quaternion.
+    R
+        The camera's noise covariance (2, 2), m^2.
+    tuning, control
+        The filter's constants and the integrator's step control.
+    t_start
+        Time of the prior, s.
+    floor
+        Process-noise floor added to P's diagonal each step (default: ``tuning.floor``
+        times the prior's variances; give it when continuing a pass from its end).
+    """
+    loaded = _compiled.load()
+    if loaded.ukf is None:
+        return run_filterpy(setup, layout, t, meas, x0, P0, q0, R, tuning, t_start, control, floor)
+    n, N = layout.n, len(t)
+    t = np.ascontiguousarray(t, float)
+    meas = np.ascontiguousarray(meas, float)
+    x0 = np.ascontiguousarray(x0, float)
+    P0 = np.ascontiguousarray(P0, float)
+    _check(t, meas, x0, P0)
+    floor = np.ascontiguousarray(tuning.floor * np.diag(P0) if floor is None else floor, float)
+    knots, coeffs = setup.segments()
+    knots = np.ascontiguousarray(knots, float)
+    coeffs = np.ascontiguousarray(coeffs, float)
+    out = {
+        "x": np.empty((N, n)), "P": np.empty((N, n, n)), "innovation": np.empty((N, 2)),
+        "S3": np.empty((N, 3)), "nis": np.empty(N),
+    }  # fmt: skip
+    x_end, P_end, q_end = np.empty(n), np.empty((n, n)), np.empty(4)
+    fail, n_steps = ctypes.c_int(0), ctypes.c_longlong(0)
+    variant, _ = setup.variant(())
+    names = [name for name, *_ in _compiled.STEP_FUNCTIONS]
+    status = loaded.ukf(
+        names.index(variant), n, N, ptr(t), ptr(meas), float(t_start), ptr(x0), ptr(P0),
+        ptr(np.ascontiguousarray(q0, float)), ptr(np.zeros((n, n))), ptr(floor),
+        ptr(np.ascontiguousarray(R, float)), ptr(layout.codes()),
+        ptr(np.array(layout.fixed, float)), ptr(np.ascontiguousarray(setup.constants())),
+        len(knots), ptr(knots), ptr(coeffs), float(control.h_max_s),
+        float(setup.missile.nozzle_z_m), float(control.max_turn_rad), int(control.max_steps),
+        ptr(np.array(tuning.ut(n), float)), ptr(out["x"]), ptr(out["P"]),
+        ptr(out["innovation"]), ptr(out["S3"]), ptr(out["nis"]), ptr(x_end), ptr(P_end),
+        ptr(q_end), ctypes.byref(fail), ctypes.byref(n_steps),
+    )  # fmt: skip
+    if status:
+        raise _failure(status, float(t[min(fail.value, N - 1)]))
+    s3 = out["S3"]
+    S = np.stack([np.stack([s3[:, 0], s3[:, 1]], -1), np.stack([s3[:, 1], s3[:, 2]], -1)], 1)
+    return Pass(
+        out["x"], out["P"], out["innovation"], S, out["nis"], x_end, P_end, q_end,
+        int(n_steps.value),
+    )  # fmt: skip
+
+
+def run_filterpy(
+    setup: Setup,
+    layout: Layout,
+    t: np.ndarray,
+    meas: np.ndarray,
+    x0: np.ndarray,
+    P0: np.ndarray,
+    q0: np.ndarray,
+    R: np.ndarray,
+    tuning: Tuning = Tuning(),
+    t_start: float = 0.0,
+    control: StepControl = DEFAULT_CONTROL,
+    floor: np.ndarray | None = None,
+) -> Pass:
+    """One pass with stock filterpy (``UnscentedKalmanFilter``,
+    ``MerweScaledSigmaPoints``), the model called once per sigma point: the reference
+    for :func:`run_fast` (same arguments)."""
+    import scipy.linalg
+    from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+
+    _check(t, meas, np.asarray(x0, float), np.asarray(P0, float))
+    n = layout.n
+    a, b, k = tuning.ut(n)
+    points = MerweScaledSigmaPoints(n, a, b, k, sqrt_method=scipy.linalg.cholesky)
+    nozzle = setup.missile.nozzle_z_m
+    now = {"q_ref": np.asarray(q0, float), "q_new": None, "t0": t_start, "t1": t_start}
+
+    def propagate(s: np.ndarray) -> np.ndarray:
+        z = np.concatenate([_qmul(now["q_ref"], qexp(s[:3])), s[3:6]])
+        if now["t1"] > now["t0"]:
+            z = advance(setup, z, layout.params(s), now["t0"], now["t1"], control=control)[0]
+        z[:4] /= np.linalg.norm(z[:4])
+        return z
+
+    def fx(s: np.ndarray, dt: float) -> np.ndarray:
+        z = propagate(s)
+        out = np.array(s, float, copy=True)
+        out[:3] = qlog(_qmul(_conj(now["q_new"]), z[:4]))
+        out[3:6] = z[4:7]
+        return out
+
+    def hx(s: np.ndarray) -> np.ndarray:
+        q = _qmul(now["q_new"], qexp(s[:3]))
+        w, x, y, z = q
+        ox, oy = layout.offsets(s)
+        return np.array([2 * nozzle * (x * z + w * y) + ox, 2 * nozzle * (y * z - w * x) + oy])
+
+    ukf = UnscentedKalmanFilter(n, 2, 1e-3, hx, fx, points)
+    ukf.x = np.array(x0, float)
+    ukf.P = np.array(P0, float)
+    ukf.R = np.array(R, float)
+    floor = np.diag(tuning.floor * np.diag(P0) if floor is None else np.asarray(floor, float))
+    N = len(t)
+    hist = {
+        "x": np.empty((N, n)), "P": np.empty((N, n, n)), "innovation": np.full((N, 2), np.nan),
+        "S": np.full((N, 2, 2), np.nan), "nis": np.full(N, np.nan),
+    }  # fmt: skip
+    for i in range(N):
+        now["t1"] = max(float(t[i]), now["t0"])
+        ukf.Q = floor
+        now["q_new"] = propagate(ukf.x)[:4]  # the central sigma point is the mean
+        try:
+            ukf.predict(dt=now["t1"] - now["t0"])
+            if not np.any(np.isnan(meas[i])):
+                ukf.update(meas[i])
+                hist["innovation"][i] = ukf.y
+                hist["S"][i] = ukf.S
+                hist["nis"][i] = float(ukf.y @ np.linalg.inv(ukf.S) @ ukf.y)
+        except (np.linalg.LinAlgError, ValueError):
+            raise _failure(5, float(t[i])) from None
+        ukf.P = 0.5 * (ukf.P + ukf.P.T)
+        q = _qmul(now["q_new"], qexp(ukf.x[:3]))
+        now["q_ref"] = q / np.linalg.norm(q)
+        ukf.x[:3] = 0.0
+        hist["x"][i], hist["P"][i] = ukf.x, ukf.P
+        now["t0"] = now["t1"]
+    return Pass(
+        hist["x"], hist["P"], hist["innovation"], hist["S"], hist["nis"], ukf.x.copy(),
+        ukf.P.copy(), now["q_ref"].copy(), 0,
+    )  # fmt: skip

@@ -1,0 +1,126 @@
+"""Writing files safely: whole or not at all, and never over something that matters.
+
+Every output goes to a temporary file beside its target and is moved into place only
+when all of a command's outputs are complete (``os.replace``, atomic). A symlink is
+followed, so its target is replaced and the link kept; a device (``/dev/null``, a
+terminal) is written directly, never replaced by a regular file. An output that is a
+folder, an input of the same command, or another output of it is refused before
+anything is written. Any OS error while writing becomes one :class:`InputError`
+naming the file, with the temporary files removed (also on Ctrl-C or SIGTERM, which
+arrive as exceptions).
+"""
+
+from __future__ import annotations
+
+import os
+import stat
+import tempfile
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+from ..errors import InputError
+
+
+def _fail(target: Path, problem: str) -> InputError:
+    return InputError(str(target), None, problem)
+
+
+def _real(target: Path) -> Path:
+    """The file a write to ``target`` changes (symlinks followed)."""
+    return Path(os.path.realpath(target))
+
+
+def _is_device(path: Path) -> bool:
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return False
+    return stat.S_ISCHR(mode) or stat.S_ISBLK(mode) or stat.S_ISFIFO(mode)
+
+
+def check_targets(targets: list[str | Path], inputs: Iterable[str | Path] = ()) -> None:
+    """Refuse outputs that are empty paths, folders, inputs, or each other."""
+    for target in targets:
+        if os.fspath(target) == "":
+            raise _fail(Path(), "the output path is empty")
+    seen: dict[Path, Path] = {}
+    real_inputs = {}
+    for item in inputs:
+        path = Path(item)
+        if path.exists():
+            real_inputs[_real(path)] = path
+    for target in map(Path, targets):
+        real = _real(target)
+        if real.is_dir():
+            raise _fail(target, "is a folder (give a file name)")
+        if real in real_inputs and not _is_device(real):
+            raise _fail(
+                target, f"is an input of this command ({real_inputs[real]}); not overwriting it"
+            )
+        if real in seen and not _is_device(real):
+            raise _fail(target, f"is also the other output {seen[real]}; give two files")
+        seen[real] = target
+
+
+def _temporary(target: Path) -> Path:
+    directory = target.parent if str(target.parent) else Path(".")
+    try:
+        fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=directory)
+    except OSError as exc:
+        raise _fail(target, f"cannot write: {exc.strerror or exc}") from None
+    os.close(fd)
+    return Path(tmp_name)
+
+
+def write_all(
+    writers: list[tuple[str | Path, Callable[[Path], None]]], inputs: Iterable[str | Path] = ()
+) -> list[Path]:
+    """Create several files, all or none.
+
+    ``writers`` pairs each target with a function that writes the whole content to
+    the path it is given. ``inputs`` are the command's input files, which no output
+    may replace.
+    """
+    check_targets([t for t, _ in writers], inputs)
+    targets = [Path(t) for t, _ in writers]
+    temps: dict[Path, Path] = {}
+    current = targets[0] if targets else Path()
+    try:
+        for target in targets:
+            current = target
+            real = _real(target)
+            if not _is_device(real):
+                temps[target] = _temporary(real)
+        for target, (_, write) in zip(targets, writers, strict=True):
+            current = target
+            write(temps.get(target, _real(target)))
+        for target, tmp in temps.items():
+            current = target
+            os.chmod(tmp, 0o644)
+            os.replace(tmp, _real(target))
+    except OSError as exc:
+        for tmp in temps.values():
+            tmp.unlink(missing_ok=True)
+        raise _fail(current, f"cannot write: {exc.strerror or exc}") from None
+    except BaseException:
+        for tmp in temps.values():
+            tmp.unlink(missing_ok=True)
+        raise
+    return targets
+
+
+def atomic_write(
+    path: str | Path, write: Callable[[Path], None], inputs: Iterable[str | Path] = ()
+) -> Path:
+    """Create ``path`` through ``write(tmp_path)`` and move it into place atomically.
+
+    The temporary file lives in the target's directory, so the final ``os.replace``
+    never crosses file systems. If ``write`` fails, nothing is left behind and an
+    existing file at ``path`` is untouched.
+    """
+    return write_all([(path, write)], inputs)[0]
+
+
+def atomic_write_text(path: str | Path, text: str, inputs: Iterable[str | Path] = ()) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` atomically."""
+    return atomic_write(path, lambda tmp: tmp.write_text(text, encoding="utf-8"), inputs)

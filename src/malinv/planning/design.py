@@ -1,0 +1,577 @@
+"""``malinv design``: plan a test before firing.
+
+For a missile and a planned test (spins, frame rates, durations, camera noise,
+expected alpha), :func:`design` reports
+
+- **precision**: the Cramér-Rao bound of every free parameter at each setting
+  (:func:`malinv.planning.bounds.cramer_rao`, white camera noise on x and y);
+- **the error budget**: for each quantity the user may not know exactly, the bias it
+  causes in alpha, phase and spin when the fit assumes the nominal value. It is
+  computed the honest way: a noise-free track is simulated with the quantity
+  perturbed by its stated size, and fitted with the nominal model by a local fit
+  started at the truth (:func:`malinv.estimation.fitting.local_fit`): the bias is where the fit
+  lands, minus the truth;
+- **a verdict**: the total (the bound and the biases added in quadrature, each bias
+  taken as a one-sigma uncertainty) and the term that dominates it;
+- **the excursion**: the largest nozzle excursion and nutation over the alpha range,
+  against the stand's ring radius.
+
+The budget's terms and their default sizes are in :data:`BUDGET`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from ..dynamics.missile import Missile, Table, load_missile
+from ..dynamics.simulation import default_times, simulate
+from ..errors import InputError
+from ..io.track import Track
+from ..parameters import DEFAULT_FREE, DEFAULT_VALUES, expand_names
+from ..units import INCH_M
+
+
+@dataclass(frozen=True)
+class Term:
+    """A budget term: what it perturbs, its default size and the size's unit, what a
+    test limited by it is called, and what to do about it."""
+
+    name: str
+    size: float
+    unit: str
+    what: str
+    advice: str
+    limited: str = ""
+
+
+BUDGET = (
+    Term("thrust_level", 0.01, "fraction", "the thrust curve x (1 + size)",
+         "log the load cell (malinv's measured thrust)", "thrust"),
+    Term("thrust_timing", 0.001, "s", "the thrust curve later by size (the mass tables not)",
+         "measure the thrust curve's timing (a load cell)", "thrust-timing"),
+    Term("ignition_time", 0.001, "s", "the ignition later by size",
+         "log the trigger, or fit the ignition time (--free ignition_time)", "ignition-time"),
+    Term("transverse_inertia", 0.01, "fraction", "the transverse inertia x (1 + size)",
+         "measure the transverse inertia", "inertia"),
+    Term("roll_inertia", 0.01, "fraction", "the roll inertia x (1 + size)",
+         "measure the roll inertia", "roll-inertia"),
+    Term("static_moment", 0.01, "fraction", "the static moment (weight x CG) x (1 + size)",
+         "weigh the missile and locate its CG", "static-moment"),
+    Term("thrust_arm", 0.1, "in", "the thrust arm longer by size",
+         "measure the nozzle's distance from the pivot", "geometry"),
+    Term("nozzle_distance", 0.1, "in", "the tracked point farther from the pivot by size",
+         "measure where the camera's target sits", "geometry"),
+    Term("pivot_damping", math.nan, "N m s",
+         "transverse pivot damping added (default: the missile file's level)",
+         "measure the pivot's damping, or free it", "damping"),
+    Term("pivot_friction", math.nan, "N m",
+         "pivot friction torque added (default: the missile file's level)",
+         "measure the pivot's friction", "friction"),
+    Term("cg_offset", 0.01, "in", "the CG off the axis by size (static unbalance, along x')",
+         "balance the missile", "balance"),
+    Term("camera_scale", 0.005, "fraction", "the camera's scale x (1 + size)",
+         "calibrate the camera's scale", "camera-scale"),
+    Term("camera_rotation", 1.0, "deg", "the camera turned by size about the vertical",
+         "align the camera (or free the phase's zero by a reference mark)", "camera-alignment"),
+)  # fmt: skip
+TERMS = {t.name: t for t in BUDGET}
+CAMERA = "camera noise"
+
+
+def parse_sizes(text: str, source: str = "command line", where: str = "--budget") -> dict:
+    """``NAME=SIZE,...`` overrides of the budget's sizes (in each term's unit)."""
+    sizes = {}
+    for item in (p.strip() for p in text.split(",") if p.strip()):
+        name, sep, value = item.partition("=")
+        if not sep or name.strip() not in TERMS:
+            known = ", ".join(TERMS)
+            raise InputError(source, where, f"expected NAME=SIZE with NAME one of {known}")
+        try:
+            number = float(value)
+        except ValueError:
+            raise InputError(source, where, f"{name.strip()}: {value!r} is not a number") from None
+        if not math.isfinite(number) or number < 0:
+            raise InputError(source, where, f"{name.strip()}: the size must be >= 0")
+        sizes[name.strip()] = number
+    return sizes
+
+
+def _size(term: Term, missile: Missile, sizes: dict[str, float]) -> float:
+    if term.name in sizes:
+        return float(sizes[term.name])
+    if term.name == "pivot_damping":
+        return missile.transverse_damping_n_m_s
+    if term.name == "pivot_friction":
+        return missile.friction_torque_n_m
+    return term.size
+
+
+def _scaled(table: Table, factor: float) -> Table:
+    return Table(table.time_s, table.value * factor, table.hold)
+
+
+def perturbed(missile: Missile, term: str, size: float) -> tuple[Missile, dict, tuple]:
+    """The true missile, the parameter changes and the camera's (scale, rotation) of a
+    budget term at ``size`` (in the term's unit)."""
+    m, changes, camera = missile, {}, (1.0, 0.0)
+    if term == "thrust_level":
+        m = replace(m, thrust_n=_scaled(m.thrust_n, 1 + size))
+    elif term == "thrust_timing":
+        m = replace(m, thrust_n=Table(m.thrust_n.time_s + size, m.thrust_n.value, m.thrust_n.hold))
+    elif term == "ignition_time":
+        changes["ignition_time"] = size
+    elif term == "transverse_inertia":
+        m = replace(m, transverse_inertia_kg_m2=_scaled(m.transverse_inertia_kg_m2, 1 + size))
+    elif term == "roll_inertia":
+        m = replace(m, roll_inertia_kg_m2=_scaled(m.roll_inertia_kg_m2, 1 + size))
+    elif term == "static_moment":
+        if m.static_moment_poly_n_m is not None:
+            poly = tuple(c * (1 + size) for c in m.static_moment_poly_n_m)
+            m = replace(m, static_moment_poly_n_m=poly)
+        else:
+            m = replace(m, cg_z_m=_scaled(m.cg_z_m, 1 + size))
+    elif term == "thrust_arm":
+        m = replace(m, thrust_arm_m=m.thrust_arm_m + size * INCH_M)
+    elif term == "nozzle_distance":
+        sign = -1.0 if m.nozzle_z_m < 0 else 1.0
+        m = replace(m, nozzle_z_m=m.nozzle_z_m + sign * size * INCH_M)
+    elif term == "pivot_damping":
+        m = replace(m, transverse_damping_n_m_s=m.transverse_damping_n_m_s + size)
+    elif term == "pivot_friction":
+        m = replace(m, friction_torque_n_m=m.friction_torque_n_m + size)
+    elif term == "cg_offset":
+        m = replace(m, cg_offset_m=(m.cg_offset_m[0] + size * INCH_M, m.cg_offset_m[1]))
+    elif term == "camera_scale":
+        camera = (1 + size, 0.0)
+    elif term == "camera_rotation":
+        camera = (1.0, math.radians(size))
+    else:
+        raise InputError("design", "budget", f"unknown term {term!r}")
+    return m, changes, camera
+
+
+@dataclass(frozen=True)
+class Setting:
+    """A planned test: spin (rev/s), frame rate (Hz), duration (s), expected alpha
+    (rad) and phase (rad); the ignition time (s) and the track's offset (x, y; m)."""
+
+    spin: float
+    rate_hz: float
+    duration_s: float
+    alpha: float
+    phase: float = 0.0
+    ignition_time: float = 0.0
+    offset_m: tuple[float, float] = (0.0, 0.0)
+
+    def times(self) -> np.ndarray:
+        """The sample times, s."""
+        return default_times(self.duration_s, self.rate_hz)
+
+    def values(self) -> dict[str, float]:
+        """The truth at this setting (SI)."""
+        return dict(DEFAULT_VALUES, alpha=self.alpha, phase=self.phase, spin=self.spin,
+                    ignition_time=self.ignition_time, offset_x=self.offset_m[0],
+                    offset_y=self.offset_m[1])  # fmt: skip
+
+
+def true_track(
+    missile: Missile, setting: Setting, perturb: dict[str, float], units: str = "consistent"
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The noise-free track of ``setting`` with the budget terms ``perturb`` (name to
+    size, in the term's unit) applied to the truth.
+
+    Returns
+    -------
+    t, x, y
+        Sample times (s) and the nozzle position the camera sees (m).
+    """
+    m, ignition, scale, rotation = missile, setting.ignition_time, 1.0, 0.0
+    for term, size in perturb.items():
+        m, changes, (s, r) = perturbed(m, term, size)
+        ignition += changes.get("ignition_time", 0.0)
+        scale, rotation = scale * s, rotation + r
+    t = setting.times()
+    run = simulate(m, setting.alpha, setting.phase, setting.spin, t=t, ignition_time=ignition,
+                   units=units)  # fmt: skip
+    c, s_ = math.cos(rotation), math.sin(rotation)
+    x = scale * (c * run.x - s_ * run.y) + setting.offset_m[0]
+    y = scale * (s_ * run.x + c * run.y) + setting.offset_m[1]
+    return t, x, y
+
+
+def _bias(
+    missile: Missile, setting: Setting, term: str, size: float, free: list[str], units: str
+) -> dict[str, float]:
+    """Where the nominal fit of a noise-free perturbed track lands, minus the truth."""
+    from ..estimation.fitting import local_fit
+
+    truth = setting.values()
+    t, x, y = true_track(missile, setting, {term: size}, units)
+    track = Track(t, x, y, "in", source=f"<budget {term}>")
+    sol = local_fit(track, truth, missile, [n for n in free if n not in DEFAULT_FREE], units=units)
+    names = expand_names(list(DEFAULT_FREE) + free, "design", "free")
+    fitted = dict(truth, **dict(zip(names, sol.x, strict=True)))
+    if fitted["alpha"] < 0:  # the same track: (alpha, phase) ~ (-alpha, phase + pi)
+        fitted["alpha"], fitted["phase"] = -fitted["alpha"], fitted["phase"] + math.pi
+    out = {n: fitted[n] - truth[n] for n in names}
+    if "phase" in out:
+        out["phase"] = math.remainder(out["phase"], 2 * math.pi)
+    return out, float(np.sqrt(np.mean(sol.residual**2)))
+
+
+SHOWS = 0.2  # a misfit above this fraction of the camera noise fails the goodness of fit
+
+
+@dataclass(frozen=True)
+class BudgetLine:
+    """One term of the error budget: its size, the biases it causes (SI; spin in
+    rev/s), and the rms of the misfit it leaves in the nominal fit (in): above
+    ``SHOWS`` times the camera noise the fit's goodness-of-fit tests flag it (the
+    error shows); below, it is silent."""
+
+    term: str
+    size: float
+    unit: str
+    bias: dict[str, float]
+    misfit_in: float = 0.0
+    shows: bool = False
+
+
+@dataclass
+class DesignResult:
+    """What :func:`design` found.
+
+    Attributes
+    ----------
+    missile
+        The missile's name.
+    noise_in
+        The camera's noise, in.
+    free
+        The free parameters.
+    precision
+        One dict per setting: ``spin``, ``rate_hz``, ``duration_s``, ``alpha`` and the
+        bound (standard deviation, SI; spin rev/s) of each free parameter.
+    budget
+        Per spin of the budget (at the first rate, duration and alpha): its lines.
+    verdict
+        Per spin of the budget: the total uncertainty of alpha (rad), the dominant term and a
+        sentence.
+    excursion
+        Per spin: the largest nozzle excursion (in) and nutation (rad) at the largest
+        alpha, and the ring's clearance (in; negative: it hits).
+    ring_radius_in
+        The ring radius, in, or None.
+    """
+
+    missile: str
+    noise_in: float
+    free: tuple[str, ...]
+    precision: list[dict] = field(default_factory=list)
+    budget: dict[float, list[BudgetLine]] = field(default_factory=dict)
+    verdict: dict[float, dict] = field(default_factory=dict)
+    excursion: dict[float, dict] = field(default_factory=dict)
+    ring_radius_in: float | None = None
+
+    def to_dict(self) -> dict:
+        """The JSON object of ``malinv design --json``."""
+        return {
+            "missile": self.missile,
+            "noise": {"value": self.noise_in, "unit": "in"},
+            "free": list(self.free),
+            "precision": self.precision,
+            "budget": [
+                {
+                    "spin": spin,
+                    "terms": [
+                        {
+                            "term": b.term,
+                            "size": b.size,
+                            "unit": b.unit,
+                            "bias": b.bias,
+                            "misfit_in": b.misfit_in,
+                            "shows_in_goodness_of_fit": b.shows,
+                        }
+                        for b in lines
+                    ],
+                }
+                for spin, lines in self.budget.items()
+            ],
+            "verdict": [dict(v, spin=spin) for spin, v in self.verdict.items()],
+            "excursion": [dict(v, spin=spin) for spin, v in self.excursion.items()],
+            "ring_radius_in": self.ring_radius_in,
+        }
+
+    def report(self) -> str:
+        """A text report: the precision table, each spin's budget and verdict, the
+        excursion."""
+        return design_report(self)
+
+    def plot(self, path: str | Path) -> Path:
+        """The bound against spin and the budget as bars (PNG, PDF or SVG)."""
+        from ..io.fileio import atomic_write
+        from ..presentation.plots import design_figure_writer
+
+        fmt = Path(path).suffix.lower().lstrip(".") or "png"
+        return atomic_write(path, design_figure_writer(self, fmt))
+
+
+def _values(spec, name: str) -> list[float]:
+    values = [float(v) for v in np.atleast_1d(spec)]
+    if not values or not all(math.isfinite(v) for v in values):
+        raise InputError("design", name, "needs one or more finite numbers")
+    return values
+
+
+def design(
+    missile: Missile | str = "report-typical",
+    spins=(0.0,),
+    rates_hz=(1000.0,),
+    durations_s=(1.2,),
+    noise_in: float = 0.02,
+    alphas=(1e-3,),
+    phase: float = 0.0,
+    ring_radius_in: float | None = None,
+    free: tuple[str, ...] | list[str] = (),
+    sizes: dict[str, float] | None = None,
+    units: str = "consistent",
+    budget_spins=None,
+) -> DesignResult:
+    """Plan a test: precision, error budget, verdict and excursion (module docstring).
+
+    Parameters
+    ----------
+    missile
+        A :class:`~malinv.dynamics.missile.Missile`, a bundled name or a TOML path.
+    spins, rates_hz, durations_s
+        The settings to compare: initial spins (rev/s), frame rates (Hz), durations (s).
+    noise_in
+        The camera's noise, in (sigma on x and on y).
+    alphas
+        Expected malalignment(s), rad: the first for the budget, the largest for the
+        excursion; the precision at each.
+    phase
+        Thrust phase, rad.
+    ring_radius_in
+        The stand's constraint ring radius at the nozzle, in.
+    free
+        Parameters freed besides alpha, phase and spin (as for :func:`malinv.fit`).
+    sizes
+        Budget sizes to use instead of the defaults (term name to size, in the term's
+        unit; :data:`BUDGET`).
+    units
+        The model's arithmetic.
+    budget_spins
+        The spins at which to draw up the error budget and the verdict (default: every
+        spin of ``spins``).
+    """
+    m = load_missile(missile)
+    spins = _values(spins, "spin")
+    rates = _values(rates_hz, "rate")
+    durations = _values(durations_s, "duration")
+    alphas = _values(alphas, "alpha")
+    if not (math.isfinite(noise_in) and noise_in > 0):
+        raise InputError("design", "noise", f"must be a positive number, got {noise_in!r}")
+    for name, vals, lo, hi in (
+        ("rate", rates, 1.0, 1e6),
+        ("duration", durations, 0.05, 100.0),
+        ("spin", spins, -50.0, 50.0),
+        ("alpha", alphas, 0.0, 0.2),
+    ):
+        for v in vals:
+            if not lo <= v <= hi:
+                raise InputError("design", name, f"{v:g} is outside {lo:g} to {hi:g}")
+    if any(r * d > 2_000_000 for r in rates for d in durations):
+        raise InputError("design", "rate", "more than 2e6 samples a track: too many to plan")
+    extra = expand_names(list(free), "design", "free")
+    names = expand_names(list(DEFAULT_FREE) + extra, "design", "free")
+    sizes = dict(sizes or {})
+    for key in sizes:
+        if key not in TERMS:
+            raise InputError("design", "budget", f"unknown term {key!r}")
+    at = spins if budget_spins is None else _values(budget_spins, "budget spins")
+    missing = [v for v in at if v not in spins]
+    if missing:
+        raise InputError("design", "budget spins", f"{missing[0]:g} is not one of the spins")
+    out = DesignResult(m.name, float(noise_in), tuple(names), ring_radius_in=ring_radius_in)
+    from .bounds import cramer_rao
+
+    for spin in spins:
+        for rate in rates:
+            for duration in durations:
+                for alpha in alphas:
+                    s = Setting(spin, rate, duration, alpha, phase)
+                    crb = cramer_rao(s.times(), s.values(), noise_in * INCH_M, m, names, units)
+                    out.precision.append(
+                        dict(spin=spin, rate_hz=rate, duration_s=duration, alpha=alpha, crb=crb)
+                    )
+        out.excursion[spin] = _excursion(m, spin, max(alphas), phase, rates[0], durations[0],
+                                         ring_radius_in, units)  # fmt: skip
+        if spin not in at:
+            continue
+        point = Setting(spin, rates[0], durations[0], alphas[0], phase)
+        lines = []
+        for term in BUDGET:
+            size = _size(term, m, sizes)
+            if size == 0:
+                bias, misfit = {n: 0.0 for n in names}, 0.0
+            else:
+                bias, misfit = _bias(m, point, term.name, size, extra, units)
+            misfit_in = misfit / INCH_M
+            shows = misfit_in > SHOWS * noise_in
+            lines.append(BudgetLine(term.name, size, term.unit, bias, misfit_in, shows))
+        out.budget[spin] = lines
+        crb = next(
+            p["crb"]
+            for p in out.precision
+            if p["spin"] == spin
+            and p["rate_hz"] == rates[0]
+            and p["duration_s"] == durations[0]
+            and p["alpha"] == alphas[0]
+        )
+        out.verdict[spin] = _verdict(crb["alpha"], lines, point, noise_in)
+        out.excursion[spin] = _excursion(
+            m, spin, max(alphas), phase, rates[0], durations[0], ring_radius_in, units
+        )
+        hit = out.excursion[spin].get("hits_ring_at_s")
+        if hit is not None:
+            out.verdict[spin]["text"] += (
+                f"; but at alpha {max(alphas) * 1e3:g} mrad the nozzle hits the "
+                f"{ring_radius_in:g} in ring at {hit:.3g} s"
+            )
+    return out
+
+
+def _verdict(camera: float, lines: list[BudgetLine], point: Setting, noise_in: float) -> dict:
+    terms = {CAMERA: camera, **{b.term: abs(b.bias["alpha"]) for b in lines}}
+    total = math.sqrt(sum(v * v for v in terms.values()))
+    top = max(terms, key=terms.get)
+    share = terms[top] ** 2 / total**2 if total > 0 else 1.0
+    relative = f"{100 * total / point.alpha:.2g}% of alpha" if point.alpha > 0 else ""
+    if top == CAMERA:
+        text = (
+            f"camera-limited: the camera's noise gives {camera * 1e6:.3g} urad of the "
+            f"{total * 1e6:.3g} urad total ({relative}); more frames or a quieter camera "
+            "help"
+        )
+    else:
+        term = TERMS[top]
+        share_text = f"{terms[top] * 1e6:.3g} urad of the {total * 1e6:.3g} urad total"
+        text = (
+            f"{term.limited}-limited: {top.replace('_', ' ')} gives {share_text} ({relative}); "
+            f"{term.advice}"
+        )
+        line = next(b for b in lines if b.term == top)
+        if line.shows:
+            text += (
+                f" (at this size it leaves a misfit of {line.misfit_in:.2g} in, which the fit's "
+                "goodness of fit flags: not a silent error)"
+            )
+    return {"total_alpha": total, "dominant": top, "share": share, "text": text}
+
+
+def _excursion(
+    m: Missile,
+    spin: float,
+    alpha: float,
+    phase: float,
+    rate: float,
+    duration: float,
+    ring: float | None,
+    units: str,
+) -> dict:
+    run = simulate(m, alpha, phase, spin, t=default_times(duration, rate), units=units)
+    radius = np.hypot(run.x, run.y) / INCH_M
+    k = int(np.argmax(radius))
+    out = {
+        "alpha": alpha,
+        "max_excursion_in": float(radius[k]),
+        "at_s": float(run.t[k]),
+        "max_nutation_rad": float(np.max(run.theta)),
+    }
+    if ring is not None:
+        out["clearance_in"] = float(ring - radius[k])
+        hits = np.flatnonzero(radius >= ring)
+        out["hits_ring_at_s"] = float(run.t[hits[0]]) if hits.size else None
+    return out
+
+
+def _fmt(v: float, digits: int = 3) -> str:
+    return f"{v:.{digits}g}"
+
+
+def design_report(r: DesignResult) -> str:
+    """The text report of :func:`design`."""
+    show = {"alpha": (1e6, "urad"), "phase": (1e3, "mrad"), "spin": (1.0, "rev/s")}
+    lines = [
+        f"malinv design: missile {r.missile}, camera noise {r.noise_in:g} in, free "
+        f"{', '.join(r.free)}",
+        "",
+        "Precision (Cramér-Rao bound, one standard deviation):",
+        "",
+    ]
+    head = ["spin [rev/s]", "rate [Hz]", "duration [s]", "alpha [mrad]"]
+    for n in r.free:
+        factor, unit = show.get(n, (1.0, "SI"))
+        head.append(f"sd {n} [{unit}]")
+    lines.append("  " + "  ".join(f"{h:>14}" for h in head))
+    for p in r.precision:
+        cells = [
+            f"{p['spin']:g}",
+            f"{p['rate_hz']:g}",
+            f"{p['duration_s']:g}",
+            f"{p['alpha'] * 1e3:g}",
+        ]
+        for n in r.free:
+            factor, _ = show.get(n, (1.0, ""))
+            cells.append(_fmt(p["crb"][n] * factor))
+        lines.append("  " + "  ".join(f"{c:>14}" for c in cells))
+    for spin, budget in r.budget.items():
+        v = r.verdict[spin]
+        lines += [
+            "",
+            f"Error budget at {spin:g} rev/s (bias when the fit assumes the nominal value):",
+            "",
+        ]
+        lines.append(
+            f"  {'term':<20} {'size':>14}  {'alpha [urad]':>13} {'phase [mrad]':>13} "
+            f"{'spin [rev/s]':>13} {'misfit [in]':>12}"
+        )
+        crb = next(p["crb"] for p in r.precision if p["spin"] == spin)
+        lines.append(
+            f"  {CAMERA + ' (bound)':<20} {r.noise_in:>11g} in  "
+            f"{crb['alpha'] * 1e6:>13.3g} {crb['phase'] * 1e3:>13.3g} "
+            f"{crb['spin']:>13.3g}"
+        )
+        for b in budget:
+            size = f"{b.size:g} {b.unit}" if b.unit != "fraction" else f"{100 * b.size:g} %"
+            mark = " shows" if b.shows else ""
+            lines.append(
+                f"  {b.term:<20} {size:>14}  {b.bias['alpha'] * 1e6:>+13.3g} "
+                f"{b.bias['phase'] * 1e3:>+13.3g} {b.bias['spin']:>+13.3g} "
+                f"{b.misfit_in:>12.2g}{mark}"
+            )
+        lines += [
+            "",
+            f"  ('shows': the misfit is above {SHOWS:g} of the camera noise, and the fit's "
+            "goodness of fit flags the track)",
+            f"  verdict: {v['text']}",
+        ]
+    lines += ["", "Excursion at the largest alpha:", ""]
+    for spin, e in r.excursion.items():
+        text = (
+            f"  {spin:g} rev/s, alpha {e['alpha'] * 1e3:g} mrad: nozzle up to "
+            f"{e['max_excursion_in']:.3g} in from the pivot's line (at {e['at_s']:.3g} s), "
+            f"nutation up to {e['max_nutation_rad']:.3g} rad"
+        )
+        if r.ring_radius_in is not None:
+            if e["hits_ring_at_s"] is None:
+                text += f"; clears the {r.ring_radius_in:g} in ring by {e['clearance_in']:.3g} in"
+            else:
+                text += f"; HITS the {r.ring_radius_in:g} in ring at {e['hits_ring_at_s']:.3g} s"
+        lines.append(text)
+    return "\n".join(lines)

@@ -1,0 +1,330 @@
+"""``malinv study``: a Monte Carlo of the estimators at design points.
+
+At each design point (a spin of a planned test), :func:`study` simulates ``runs``
+noisy tracks of the missile (optionally with a budget term perturbed in the truth, as
+:func:`malinv.planning.design.perturbed` does, while the fit assumes the nominal missile),
+estimates them through the batch layer (:func:`malinv.fit_many`: ``workers``, or any
+``executor`` such as Dask's), and reports per parameter
+
+- the bias (mean error) and its standard error;
+- the scatter (standard deviation of the estimates) against the Cramér-Rao bound at
+  the truth, and against the least-squares fit's own linearised scatter (the same as
+  the bound for white noise, larger for correlated noise);
+- the mean reported standard error over the scatter (1 when the reported
+  uncertainties are honest), plain and Newey-West;
+- the coverage of the 95% intervals (estimate +- t(0.975, dof) stderr), plain and
+  Newey-West;
+- the detection rate (the fraction of runs that found a malalignment);
+
+for the fit, the filter, or both. The camera noise is white, or stationary AR(1)
+(``noise_rho``) with the same marginal standard deviation. Every track's noise comes
+from ``numpy.random.default_rng([seed, point, run])``: the same seed, the same study,
+however the work is scheduled.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .._special import t_quantile
+from ..dynamics.missile import Missile, load_missile
+from ..errors import InputError
+from ..io.track import Track
+from ..parameters import DEFAULT_FREE, expand_names
+from ..units import INCH_M
+from .design import TERMS, Setting, true_track
+
+SEED = 20261216
+FAR = 10.0  # an error beyond this many bounds is off the optimum, not noise
+ESTIMATORS = ("fit", "filter", "both")
+
+
+@dataclass(frozen=True)
+class Line:
+    """One parameter at one design point, for one estimator.
+
+    Attributes
+    ----------
+    spin, estimator, parameter
+        The design point's spin (rev/s), ``fit`` or ``filter``, the parameter.
+    truth
+        Its true value (SI; spin rev/s).
+    bias, bias_se
+        Mean error and its standard error.
+    sd, crb, ls_sd
+        Standard deviation of the estimates, the Cramér-Rao bound at the truth, and
+        the least-squares estimate's linearised standard deviation (``crb`` for white
+        noise).
+    robust_sd
+        1.4826 times the median absolute deviation of the estimates (insensitive to a
+        few runs off the global optimum).
+    far
+        Runs whose error exceeds ``FAR`` bounds.
+    mean_stderr, mean_stderr_hac
+        Mean reported standard error, plain and Newey-West (nan where not reported).
+    coverage, coverage_hac
+        Fraction of the runs whose 95% interval (plain, Newey-West) holds the truth.
+    detected
+        Fraction of the runs that detected a malalignment.
+    runs, failed
+        Runs estimated, and runs that failed (an error row).
+    """
+
+    spin: float
+    estimator: str
+    parameter: str
+    truth: float
+    bias: float
+    bias_se: float
+    sd: float
+    crb: float
+    robust_sd: float
+    far: int
+    coverage: float
+    detected: float
+    runs: int
+    failed: int
+    ls_sd: float = math.nan
+    mean_stderr: float = math.nan
+    mean_stderr_hac: float = math.nan
+    coverage_hac: float = math.nan
+
+    @property
+    def ratio(self) -> float:
+        """Scatter over the bound."""
+        return self.sd / self.crb if self.crb > 0 else math.nan
+
+    @property
+    def honesty(self) -> float:
+        """Mean reported standard error over the scatter (1: honest)."""
+        return self.mean_stderr / self.sd if self.sd > 0 else math.nan
+
+
+@dataclass
+class StudyResult:
+    """The lines of a study, its settings, every run's errors (``errors[spin,
+    estimator]``: (runs, parameters), in ``settings["free"]`` order, SI) and every
+    run's batch record (``records[spin, estimator]``, as
+    :meth:`malinv.BatchResult.to_records`)."""
+
+    missile: str
+    settings: dict
+    lines: list[Line] = field(default_factory=list)
+    errors: dict = field(default_factory=dict)
+    records: dict = field(default_factory=dict)
+
+    def line(self, spin: float, parameter: str, estimator: str = "fit") -> Line:
+        """The line of one design point, parameter and estimator."""
+        return next(x for x in self.lines if x.spin == spin and x.parameter == parameter
+                    and x.estimator == estimator)  # fmt: skip
+
+    def to_dict(self) -> dict:
+        """The JSON of ``malinv study --json``."""
+        return {
+            "missile": self.missile,
+            "settings": self.settings,
+            "lines": [dict(vars(x), ratio=x.ratio, honesty=x.honesty) for x in self.lines],
+        }
+
+    def report(self) -> str:
+        """A text table."""
+        s = self.settings
+        perturb = ", ".join(f"{k} {v:g}" for k, v in s["perturb"].items()) or "none"
+        rho = s.get("noise_rho", 0.0)
+        noise_kind = f" AR(1) rho {rho:g}" if rho else ""
+        out = [
+            f"malinv study: missile {self.missile}, alpha {s['alpha'] * 1e3:g} mrad, phase "
+            f"{s['phase']:g} rad, {s['rate_hz']:g} Hz for {s['duration_s']:g} s, noise "
+            f"{s['noise_in']:g} in{noise_kind}, {s['runs']} runs per point, seed {s['seed']}; "
+            f"truth perturbed: {perturb}",
+            "",
+            f"  {'spin':>6} {'estimator':<9} {'parameter':<13} {'bias':>11} {'+/-':>10} "
+            f"{'sd':>10} {'bound':>10} {'sd/bound':>8} {'se/sd':>6} {'cover95':>7} "
+            + (f"{'HAC se/sd':>9} {'HAC cov':>7} " if rho else "")
+            + f"{'detect':>6} {'failed':>6}",
+        ]
+        for x in self.lines:
+            hac = ""
+            if rho:  # the Newey-West intervals, made for correlated noise
+                hac = f"{x.mean_stderr_hac / x.sd:>9.3f} {100 * x.coverage_hac:>6.1f}% "
+            out.append(
+                f"  {x.spin:>6g} {x.estimator:<9} {x.parameter:<13} {x.bias:>11.3g} "
+                f"{x.bias_se:>10.2g} {x.sd:>10.3g} {x.crb:>10.3g} {x.ratio:>8.3f} "
+                f"{x.honesty:>6.3f} {100 * x.coverage:>6.1f}% {hac}{100 * x.detected:>5.0f}% "
+                f"{x.failed:>6d}"
+            )
+        out.append("")
+        out.append("  (alpha and phase in rad, spin in rev/s, offsets in m, times in s)")
+        return "\n".join(out)
+
+
+def tracks_for(
+    missile: Missile, setting: Setting, noise_in: float, runs: int, seed: int, point: int,
+    perturb: dict[str, float], units: str = "consistent", noise_rho: float = 0.0,
+) -> list[Track]:  # fmt: skip
+    """The noisy tracks of one design point (the truth perturbed by ``perturb``; the
+    noise white, or AR(1) of lag-one correlation ``noise_rho`` and the same marginal
+    standard deviation ``noise_in``, in)."""
+    from scipy.signal import lfilter
+
+    t, x0, y0 = true_track(missile, setting, perturb, units)
+    sigma = noise_in * INCH_M
+    out = []
+    for k in range(runs):
+        rng = np.random.default_rng([seed, point, k])
+        noise = sigma * rng.standard_normal((2, len(t)))
+        if noise_rho:  # stationary from the first sample
+            start = sigma * rng.standard_normal(2)
+            gain = [math.sqrt(1.0 - noise_rho**2)]
+            for j in range(2):
+                noise[j], _ = lfilter(gain, [1.0, -noise_rho], noise[j], zi=[noise_rho * start[j]])
+        out.append(Track(t, x0 + noise[0], y0 + noise[1], "in",
+                         source=f"<study spin {setting.spin:g} run {k}>"))  # fmt: skip
+    return out
+
+
+def study(
+    missile: Missile | str = "report-typical",
+    spins=(5.3,),
+    alpha: float = 3e-3,
+    phase: float = 0.7,
+    rate_hz: float = 1000.0,
+    duration_s: float = 1.2,
+    noise_in: float = 0.02,
+    runs: int = 200,
+    seed: int = SEED,
+    estimator: str = "fit",
+    free: tuple[str, ...] | list[str] = (),
+    perturb: dict[str, float] | None = None,
+    workers: int = 1,
+    executor=None,
+    progress=None,
+    units: str = "consistent",
+    ignition_time: float = 0.0,
+    offset_in: tuple[float, float] = (0.0, 0.0),
+    noise_rho: float = 0.0,
+) -> StudyResult:
+    """A Monte Carlo at each spin (see the module docstring).
+
+    Parameters
+    ----------
+    missile
+        The missile (the fit's model; the truth too unless ``perturb``).
+    spins, alpha, phase, rate_hz, duration_s, noise_in
+        The design points' spins (rev/s), the truth (rad), the camera (Hz, s, in).
+    runs, seed
+        Tracks per point, and the seed of their noise.
+    estimator
+        ``"fit"``, ``"filter"`` or ``"both"``.
+    free
+        Parameters freed besides alpha, phase and spin.
+    perturb
+        Budget terms (name to size, in the term's unit) applied to the truth only.
+    workers, executor, progress
+        As for :func:`malinv.fit_many`.
+    units
+        The model's arithmetic, for the truth and the fit.
+    ignition_time, offset_in
+        The true ignition time (s) and track offset (x, y; in); free them (``free``)
+        to estimate them.
+    noise_rho
+        Lag-one correlation of the camera noise (stationary AR(1)); 0 is white.
+    """
+    from ..batch import fit_many
+    from .bounds import noise_covariances
+
+    m = load_missile(missile)
+    if estimator not in ESTIMATORS:
+        raise InputError("study", "estimator", f"expected one of {', '.join(ESTIMATORS)}")
+    if not (isinstance(runs, int) and 2 <= runs <= 1_000_000):
+        raise InputError("study", "runs", f"expected a whole number from 2, got {runs!r}")
+    if not (math.isfinite(noise_in) and noise_in > 0):
+        raise InputError("study", "noise", f"must be a positive number, got {noise_in!r}")
+    if not 0 <= alpha <= 0.2:
+        raise InputError("study", "alpha", f"{alpha:g} is outside 0 to 0.2 rad")
+    if not -1.0 < noise_rho < 1.0:
+        raise InputError("study", "noise_rho", f"{noise_rho!r} is not in (-1, 1)")
+    if not math.isfinite(ignition_time):
+        raise InputError("study", "ignition_time", f"{ignition_time!r} is not a finite number")
+    offset_in = tuple(float(v) for v in offset_in)
+    if len(offset_in) != 2 or not all(math.isfinite(v) for v in offset_in):
+        raise InputError("study", "offset", f"expected two finite numbers (x, y), got {offset_in}")
+    perturb = dict(perturb or {})
+    for term in perturb:
+        if term not in TERMS:
+            raise InputError("study", "perturb", f"unknown term {term!r}")
+    names = expand_names(list(DEFAULT_FREE) + list(free), "study", "free")
+    spins = [float(s) for s in np.atleast_1d(spins)]
+    result = StudyResult(m.name, {
+        "spins": spins, "alpha": alpha, "phase": phase, "rate_hz": rate_hz,
+        "duration_s": duration_s, "noise_in": noise_in, "runs": runs, "seed": seed,
+        "estimator": estimator, "free": names, "perturb": perturb, "units": units,
+        "ignition_time": ignition_time, "offset_in": list(offset_in), "noise_rho": noise_rho,
+    })  # fmt: skip
+    kinds = ("fit", "filter") if estimator == "both" else (estimator,)
+    offset_m = (offset_in[0] * INCH_M, offset_in[1] * INCH_M)
+    for point, spin in enumerate(spins):
+        setting = Setting(spin, rate_hz, duration_s, alpha, phase, ignition_time, offset_m)
+        tracks = tracks_for(m, setting, noise_in, runs, seed, point, perturb, units, noise_rho)
+        truth = setting.values()
+        _, crb, ls = noise_covariances(setting.times(), truth, noise_in * INCH_M, m, names,
+                                       units, noise_rho)  # fmt: skip
+        q = t_quantile(2 * len(setting.times()) - len(names))
+        for kind in kinds:
+            batch = fit_many(tracks, missile=m, free=free, estimator=kind, workers=workers,
+                             executor=executor, progress=progress, units=units)  # fmt: skip
+            rows = batch.to_records()
+            ok = [r for r in rows if r["status"] == "ok"]
+            table = []
+            for j, name in enumerate(names):
+                bound = math.sqrt(max(crb[j, j], 0.0))
+                stats = _statistics(ok, name, truth[name], bound, q)
+                table.append(stats.pop("errors"))
+                result.lines.append(Line(spin, kind, name, truth[name], crb=bound,
+                                         ls_sd=math.sqrt(max(ls[j, j], 0.0)), runs=len(ok),
+                                         failed=len(rows) - len(ok), **stats))  # fmt: skip
+            result.errors[spin, kind] = np.stack(table, axis=1)
+            result.records[spin, kind] = rows
+    return result
+
+
+def _statistics(ok: list[dict], name: str, truth: float, bound: float, q: float) -> dict:
+    """The statistics of one parameter over the runs that succeeded (records in the
+    track's units: offsets in inches, converted to m here)."""
+    scale = INCH_M if name in ("offset_x", "offset_y") else 1.0
+
+    def column(key: str) -> np.ndarray:
+        return np.array([np.nan if r[key] is None else r[key] for r in ok], dtype=float) * scale
+
+    err = column(name) - truth
+    if name == "phase":
+        err = (err + math.pi) % (2 * math.pi) - math.pi
+    se, se_hac = column(f"{name}_stderr"), column(f"{name}_stderr_hac")
+    n = len(err)
+    if n == 0:
+        nan = math.nan
+        return dict(errors=err, bias=nan, bias_se=nan, sd=nan, robust_sd=nan, far=0,
+                    coverage=nan, detected=nan, mean_stderr=nan, mean_stderr_hac=nan,
+                    coverage_hac=nan)  # fmt: skip
+    sd = float(np.std(err, ddof=1)) if n > 1 else math.nan
+
+    def mean(values: np.ndarray) -> float:
+        return float(np.mean(values)) if np.all(np.isfinite(values)) else math.nan
+
+    covered_hac = np.abs(err) <= q * se_hac
+    return dict(
+        errors=err,
+        bias=float(np.mean(err)),
+        bias_se=sd / math.sqrt(n),
+        sd=sd,
+        robust_sd=1.4826 * float(np.median(np.abs(err - np.median(err)))),
+        far=int(np.sum(np.abs(err) > FAR * bound)),
+        coverage=float(np.mean(np.abs(err) <= q * se)),
+        detected=float(np.mean([bool(r["detected"]) for r in ok])),
+        mean_stderr=mean(se),
+        mean_stderr_hac=mean(se_hac),
+        coverage_hac=float(np.mean(covered_hac)) if np.any(np.isfinite(se_hac)) else math.nan,
+    )
