@@ -249,7 +249,7 @@ def test_a_process_pool_survives_a_bad_track(lot):
 def test_a_worker_runs_one_blas_thread():
     from threadpoolctl import threadpool_info
 
-    with cf.ProcessPoolExecutor(1, initializer=batch._worker_init) as pool:
+    with cf.ProcessPoolExecutor(1, initializer=batch._worker_init, initargs=(os.getpid(),)) as pool:
         info = pool.submit(threadpool_info).result()
     assert info and all(lib["num_threads"] == 1 for lib in info)
 
@@ -269,7 +269,7 @@ def test_a_missile_is_an_immutable_value():
 @pytest.mark.slow
 def test_four_processes_on_an_empty_cache_compile_once(tmp_path):
     env = dict(os.environ, MALINV_CACHE_DIR=str(tmp_path / "cache"))
-    code = "from malinv import _compiled; print(_compiled.load().compiled_here)"
+    code = "from malinv.dynamics import _compiled; print(_compiled.load().compiled_here)"
     procs = [subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE,
                               text=True) for _ in range(4)]  # fmt: skip
     answers = [p.communicate(timeout=600)[0].strip() for p in procs]

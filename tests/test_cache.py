@@ -10,7 +10,7 @@ import sys
 import pytest
 
 LOAD = (
-    "import json, malinv, numpy as np; from malinv import _compiled;"
+    "import json, malinv, numpy as np; from malinv.dynamics import _compiled;"
     "r = malinv.simulate('report-typical', 3e-3, 0.4, 5.0, t=np.linspace(0, 1, 11));"
     "m = _compiled.load();"
     "print(json.dumps({'compiled': m.compiled_here, 'driver': m.driver is not None,"

@@ -15,8 +15,9 @@ The public API (imported on first use, so that a command loads only what it need
   local processes or on Dask, resumable;
 - :func:`design`, :func:`study`: plan a test (precision, error budget, excursion) and
   check it by Monte Carlo;
-- :class:`InputError`, :class:`ComputationError`, :class:`MalinvWarning`: bad input
-  (file and field or line named), no answer, and malinv's own caveats.
+- :class:`MalinvError`, the base of :class:`InputError` and :class:`ComputationError`,
+  and :class:`MalinvWarning`: bad input (file and field or line named), no answer, and
+  malinv's own caveats.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ if TYPE_CHECKING:  # what type checkers and IDEs see; at run time each loads on 
     from .batch import BatchResult, fit_many
     from .dynamics.missile import Missile, load_missile, read_eng
     from .dynamics.simulation import SimulationResult, simulate
-    from .errors import ComputationError, InputError, MalinvWarning
+    from .errors import ComputationError, InputError, MalinvError, MalinvWarning
     from .estimation.filtering import FilterOptions, FilterResult, filter  # noqa: F401
     from .estimation.fitting import FitOptions, fit
     from .estimation.result import Estimate, FitResult
@@ -48,6 +49,7 @@ _EXPORTS = {
     "simulate": "dynamics.simulation",
     "ComputationError": "errors",
     "InputError": "errors",
+    "MalinvError": "errors",
     "MalinvWarning": "errors",
     "FilterOptions": "estimation.filtering",
     "FilterResult": "estimation.filtering",
@@ -72,6 +74,7 @@ __all__ = [
     "FitOptions",
     "FitResult",
     "InputError",
+    "MalinvError",
     "MalinvWarning",
     "Missile",
     "SimulationResult",

@@ -5,17 +5,23 @@ returns one row per track, in input order: a track that fails is an error row na
 the file, the line and the problem, never an exception that stops the batch. The rows
 are what a plain loop over ``malinv.fit`` gives, value for value (``row_of``).
 
-With ``output``, every finished row is appended to a CSV at once, in one write and
-flushed to disk (no half row, even after ``kill -9``), and the file is rewritten in
-input order at the end. ``resume`` skips the tracks whose row is already there: a
-track is identified by its name and content (the file's path and bytes, or a
-``Track``'s source and arrays), the options and malinv's version, so a changed file
-or option is redone. Ctrl-C stops,
-keeps what is done, and re-raises.
+With ``output``, every finished row is appended to a CSV at once, whole and flushed to
+disk (no half row, even after ``kill -9``; a write the disk cannot take completely is
+undone and raised as an error, the rows before it kept), and the file is rewritten in
+input order at the end. A batch holds an exclusive lock on its results file from start
+to end: a second batch on the same file waits for it (with a warning saying so), then
+reads what the first wrote, so two ``--resume`` runs on one file lose nothing.
+``resume`` skips the tracks whose row is already there: a track is identified by its
+name and content (the file's path and bytes, or a ``Track``'s source and arrays), the
+options and malinv's version, so a changed file or option is redone. Only regular
+files are read (a FIFO or a device is an error row, never opened). Ctrl-C stops,
+keeps what is done, and re-raises; local workers ignore it (their parent stops them)
+and exit when their parent dies, even after ``kill -9``.
 
 Workers run at one BLAS thread and build the model once (the first track loads the
 compiled library, which one process compiles while the others wait). ``workers=N``
-makes a local process pool; ``executor`` takes anything with ``submit`` (a
+makes a local process pool of at most N processes, and never more than the tracks to
+do or the machine's cores; ``executor`` takes anything with ``submit`` (a
 ``concurrent.futures`` executor, or a Dask ``Client.get_executor()``).
 """
 
@@ -23,6 +29,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import csv
+import fcntl
 import glob
 import hashlib
 import io
@@ -30,15 +37,19 @@ import json
 import math
 import multiprocessing
 import os
+import signal
+import stat
 import sys
+import threading
 import time
+import warnings
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
-from .errors import ComputationError, InputError
+from .errors import InputError, MalinvError, MalinvWarning
 from .parameters import PARAMETERS
 
 ESTIMATORS = ("fit", "filter")
@@ -48,6 +59,8 @@ HAC = tuple(f"{name}_stderr_hac" for name in PARAMETERS)  # Newey-West, after th
 COLUMNS = HEAD + tuple(c for name in PARAMETERS for c in (name, f"{name}_stderr")) + TAIL + HAC
 IN_FLIGHT_PER_WORKER = 4
 OUTSIDE_CAPACITY = 64  # workers assumed behind an outside executor (Dask)
+MAX_TRACK_BYTES = 1 << 30  # as the track reader's limit: larger files are not read
+PARENT_POLL_S = 0.5  # how often a local worker checks that its parent lives
 
 
 @dataclass(frozen=True)
@@ -127,15 +140,28 @@ def label_of(item) -> str:
     return str(item) if isinstance(item, str | Path) else str(getattr(item, "source", item))
 
 
+def _hash_file(h, path: str | Path) -> None:
+    """Add a file's bytes to ``h``, a megabyte at a time; a file that is not regular
+    (a FIFO, a device) or larger than the track reader takes is not opened (its row
+    will be the reader's error), and an unreadable one is hashed as such."""
+    try:
+        info = os.stat(path)
+        if not stat.S_ISREG(info.st_mode) or info.st_size > MAX_TRACK_BYTES:
+            h.update(f"unread:{stat.S_IFMT(info.st_mode)}:{info.st_size}".encode())
+            return
+        with open(path, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                h.update(block)
+    except OSError as exc:
+        h.update(f"unreadable:{path}:{exc.strerror}".encode())
+
+
 def key_of(item, settings: Settings) -> str:
     """A track's identity: its name, its content, the options and malinv's version."""
     h = hashlib.sha256(settings.identity().encode())
     h.update(label_of(item).encode() + b"\0")
     if isinstance(item, str | Path):
-        try:
-            h.update(Path(item).read_bytes())
-        except OSError as exc:
-            h.update(f"unreadable:{item}:{exc.strerror}".encode())
+        _hash_file(h, item)
     else:
         for array in (item.t, item.x, item.y):
             h.update(np.ascontiguousarray(array, float).tobytes())
@@ -194,10 +220,36 @@ def _single_thread() -> None:
         pass
 
 
-def _worker_init() -> None:
-    """A local pool worker: one BLAS thread, the model loaded before the first track."""
+_POOL = {"spawning": False}
+
+
+def _child_after_fork() -> None:
+    """In a worker just forked by a batch's pool: Ctrl-C and SIGTERM are the parent's
+    to handle (before the initializer runs, so none reaches a worker's startup)."""
+    if _POOL["spawning"]:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+os.register_at_fork(after_in_child=_child_after_fork)
+
+
+def _exit_with_parent(parent: int) -> None:
+    """End this worker when its parent is gone (it was killed, even with SIGKILL)."""
+    while True:
+        time.sleep(PARENT_POLL_S)
+        if os.getppid() != parent:
+            os._exit(1)
+
+
+def _worker_init(parent: int) -> None:
+    """A local pool worker: interrupts left to the parent, gone with the parent, one
+    BLAS thread, the model loaded before the first track."""
     from .dynamics import _compiled
 
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True).start()
     _single_thread()
     _compiled.load()
 
@@ -212,7 +264,7 @@ def run_one(
     started = time.perf_counter()
     try:
         result = settings.run(str(item) if isinstance(item, Path) else item)
-    except (InputError, ComputationError) as exc:
+    except MalinvError as exc:
         return error_row(label, str(exc), time.perf_counter() - started, key)
     except (KeyboardInterrupt, SystemExit):
         raise
@@ -330,33 +382,77 @@ def _line(row: dict[str, str]) -> bytes:
 
 
 class Output:
-    """The results CSV of a batch: rows appended as they finish, durably."""
+    """The results CSV of a batch: locked for the batch, rows appended as they finish.
+
+    Opening takes an exclusive lock on the file (waiting, with a warning, while another
+    batch holds it) and reads the rows already there; :meth:`append` adds one row
+    durably; :meth:`finish` rewrites the file in input order and releases the lock.
+    """
 
     def __init__(self, path: str | Path, resume: bool) -> None:
         self.path = Path(path)
         self.done: dict[str, dict[str, str]] = {}
-        self.rows_read: list[dict[str, str]] = []
-        exists = self.path.exists() and self.path.stat().st_size > 0
-        if exists and not resume:
-            raise InputError(
-                str(self.path), None, "exists: --resume continues it (resume=True), or remove it"
-            )
-        if exists:
-            self._read()
-        else:
-            from .io.fileio import atomic_write_text
+        self.fd = self._lock()
+        try:
+            size = os.fstat(self.fd).st_size
+            if size > 0 and not resume:
+                raise InputError(
+                    str(self.path), None,
+                    "exists: --resume continues it (resume=True), or remove it",
+                )  # fmt: skip
+            if size == 0:
+                self._write(format_rows([]).encode("utf-8"))
+            else:
+                for row in self._rows(repair=True):
+                    self.done.setdefault(row["key"], row)
+        except BaseException:
+            os.close(self.fd)
+            raise
 
-            atomic_write_text(self.path, format_rows([]))
-        self.fd = os.open(self.path, os.O_WRONLY | os.O_APPEND)
+    def _fail(self, problem: str) -> InputError:
+        return InputError(str(self.path), None, problem)
 
-    def _read(self) -> None:
-        """The rows already there; a last line cut by a kill is dropped (the file is
-        rewritten without it before anything is appended)."""
-        from .io.fileio import atomic_write_text
+    def _lock(self) -> int:
+        """An open descriptor of the results file, exclusively locked. A batch that
+        finishes replaces the file (a new inode): a lock won on the old one is retried
+        on the new."""
+        waited = False
+        while True:
+            try:
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_APPEND, 0o644)
+            except OSError as exc:
+                raise self._fail(f"cannot write: {exc.strerror or exc}") from None
+            try:
+                if not stat.S_ISREG(os.fstat(fd).st_mode):
+                    raise self._fail("is not a regular file (a batch's results must be one)")
+                try:
+                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                except BlockingIOError:
+                    if not waited:
+                        warnings.warn(
+                            f"{self.path} is being written by another batch: waiting for it "
+                            "to finish (Ctrl-C stops)",
+                            MalinvWarning,
+                            stacklevel=4,
+                        )
+                        waited = True
+                    fcntl.flock(fd, fcntl.LOCK_EX)
+                if os.path.samestat(os.fstat(fd), os.stat(self.path)):
+                    return fd
+            except FileNotFoundError:
+                pass  # the other batch replaced the file as we took the lock: again
+            except BaseException:
+                os.close(fd)
+                raise
+            os.close(fd)
 
-        data = self.path.read_bytes()
-        complete = data[: data.rfind(b"\n") + 1]
-        text = complete.decode("utf-8", errors="replace")
+    def _rows(self, repair: bool = False) -> list[dict[str, str]]:
+        """The rows in the file. A last line cut by a kill is dropped; with ``repair``
+        it is also cut off the file (under the lock, before anything is appended)."""
+        size = os.fstat(self.fd).st_size
+        data = os.pread(self.fd, size, 0) if size else b""
+        end = data.rfind(b"\n") + 1
+        text = data[:end].decode("utf-8", errors="replace")
         reader = csv.reader(io.StringIO(text))
         header = next(reader, None)
         if header is not None and tuple(header[: len(HEAD)]) == HEAD and tuple(header) != COLUMNS:
@@ -364,29 +460,54 @@ class Output:
             raise InputError(str(self.path), "line 1", why)
         if header is None or tuple(header) != COLUMNS:
             raise InputError(str(self.path), "line 1", "is not a malinv batch results file")
-        rows = []
-        for cells in reader:
-            if len(cells) == len(COLUMNS):
-                rows.append(dict(zip(COLUMNS, cells, strict=True)))
-        for row in rows:
-            self.done.setdefault(row["key"], row)
-        if complete != data:
-            atomic_write_text(self.path, format_rows(rows))
-        self.rows_read = rows
+        rows = [dict(zip(COLUMNS, c, strict=True)) for c in reader if len(c) == len(COLUMNS)]
+        if repair and end != len(data):
+            os.ftruncate(self.fd, end)
+            os.fsync(self.fd)
+        return rows
+
+    def _write(self, data: bytes) -> None:
+        """``data`` appended whole and on the disk, or not at all: a write the disk
+        cannot complete (full, quota) is cut off again and raised."""
+        start = os.fstat(self.fd).st_size
+        written = 0
+        try:
+            while written < len(data):
+                n = os.write(self.fd, data[written:])
+                if n <= 0:
+                    raise OSError(0, "the disk took no more bytes")
+                written += n
+            os.fsync(self.fd)
+        except OSError as exc:
+            try:
+                os.ftruncate(self.fd, start)
+            except OSError:
+                pass
+            raise self._fail(
+                f"cannot write a row ({exc.strerror or exc}); the rows before it are kept: "
+                "make room and run again with --resume"
+            ) from None
 
     def append(self, row: dict[str, str]) -> None:
-        """One row, in one write, flushed to the disk."""
-        os.write(self.fd, _line(row))
-        os.fsync(self.fd)
+        """One row, whole, flushed to the disk."""
+        self._write(_line(row))
 
-    def finish(self, rows: list[dict[str, str]], keys: list[str]) -> None:
-        """Rewrite in input order; rows of other tracks already there are kept after."""
+    def finish(self, keys: list[str]) -> None:
+        """Rewrite the file, this batch's rows in input order (``keys``) and then the
+        rows of other tracks already there, and release the lock."""
         from .io.fileio import atomic_write_text
 
-        os.close(self.fd)
-        mine = set(keys)
-        others = [r for r in self.rows_read if r["key"] not in mine]
-        atomic_write_text(self.path, format_rows([*rows, *others]))
+        try:
+            rows = self._rows()
+            first: dict[str, dict[str, str]] = {}
+            for row in rows:
+                first.setdefault(row["key"], row)
+            mine = set(keys)
+            ordered = [first[k] for k in dict.fromkeys(keys) if k in first]
+            others = [r for r in rows if r["key"] not in mine]
+            atomic_write_text(self.path, format_rows([*ordered, *others]))
+        finally:
+            os.close(self.fd)  # after the replace: a waiting batch then sees the new file
 
 
 def _progress_bar(total: int, progress) -> Callable[[dict[str, str]], None] | None:
@@ -431,6 +552,73 @@ def _check(settings: Settings) -> None:
     for name, value in settings.fixed:
         for n in expand_names([name], "batch", "fixed"):
             check_value(n, value, "batch", f"fixed {n}")
+
+
+def _inputs(tracks) -> list:
+    """The batch's inputs as a list of paths and Tracks. One path (a file, a folder, a
+    glob) is taken as the command line takes it, not as a sequence of characters."""
+    from .io.track import Track
+
+    if isinstance(tracks, str | Path):
+        return list(expand_inputs([os.fspath(tracks)]))
+    if isinstance(tracks, Track):
+        return [tracks]
+    try:
+        items = list(tracks)
+    except TypeError:
+        raise InputError(
+            "fit_many", "tracks", f"expected paths or Tracks, got {type(tracks).__name__}"
+        ) from None
+    for k, item in enumerate(items):
+        if not isinstance(item, str | Path | Track):
+            raise InputError(
+                "fit_many", f"tracks[{k}]", f"expected a path or a Track, got {item!r:.60}"
+            )
+    return items
+
+
+def _count(name: str, value) -> int:
+    """A whole number >= 1 (not a bool, not a string)."""
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+        raise InputError("fit_many", name, f"expected a whole number >= 1, got {value!r:.40}")
+    return int(value)
+
+
+def _names(free) -> tuple[str, ...]:
+    """Parameter names: a string or a sequence of strings."""
+    names = (free,) if isinstance(free, str) else free
+    if not isinstance(names, list | tuple) or not all(isinstance(n, str) for n in names):
+        raise InputError("fit_many", "free", f"expected parameter names, got {free!r:.40}")
+    return tuple(names)
+
+
+def _fixed(fixed) -> tuple[tuple[str, float], ...]:
+    """``{name: value}`` as sorted pairs of a name and a finite number."""
+    if fixed is None:
+        return ()
+    if not isinstance(fixed, dict):
+        raise InputError("fit_many", "fixed", f"expected a dict of values, got {fixed!r:.40}")
+    out = []
+    for name, value in fixed.items():
+        if not isinstance(name, str):
+            raise InputError("fit_many", "fixed", f"expected parameter names, got {name!r:.40}")
+        if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
+            raise InputError("fit_many", f"fixed {name}", f"expected a number, got {value!r:.40}")
+        out.append((name, float(value)))
+    return tuple(sorted(out))
+
+
+def _range(spin_range) -> tuple[float, float] | None:
+    """``(low, high)`` rev/s, two finite numbers, or None."""
+    if spin_range is None:
+        return None
+    try:
+        lo, hi = (float(v) for v in spin_range)
+    except (TypeError, ValueError):
+        raise InputError(
+            "fit_many", "spin_range", f"expected (low, high) in rev/s, got {spin_range!r:.40}"
+        ) from None
+    return (lo, hi)
 
 
 def fit_many(
@@ -492,14 +680,22 @@ def fit_many(
     """
     from .dynamics.missile import load_missile
 
+    items = _inputs(tracks)
+    workers = _count("workers", workers)
+    tracks_per_task = _count("tracks_per_task", tracks_per_task)
+    if executor is not None and not callable(getattr(executor, "submit", None)):
+        raise InputError("fit_many", "executor", f"has no submit method: {executor!r}")
+    if not (progress is None or isinstance(progress, bool) or callable(progress)):
+        raise InputError("fit_many", "progress", "expected None, True, False or a callable")
+    if output is not None and not isinstance(output, str | Path):
+        raise InputError("fit_many", "output", f"expected a path, got {type(output).__name__}")
     if missile is not None:
         missile = load_missile(missile)
     settings = Settings(
-        estimator, missile, tuple(free), tuple(sorted((fixed or {}).items())), loss, thrust,
-        noise, tuple(spin_range) if spin_range is not None else None, units, inertia_rate_terms,
+        estimator, missile, _names(free), _fixed(fixed), loss, thrust, noise,
+        _range(spin_range), units, inertia_rate_terms,
     )  # fmt: skip
     _check(settings)
-    items = list(tracks)
     keys = [key_of(item, settings) for item in items]
     out = Output(output, resume) if output is not None else None
     rows: list[dict[str, str] | None] = [None] * len(items)
@@ -508,6 +704,7 @@ def fit_many(
             if key in out.done:
                 rows[i] = dict(out.done[key], track=label_of(items[i]))
     todo = [i for i in range(len(items)) if rows[i] is None]
+    workers = min(workers, max(len(todo), 1), os.cpu_count() or 1)
     tick = _progress_bar(len(todo), progress)
 
     def finished(i: int, row: dict[str, str]) -> None:
@@ -527,23 +724,29 @@ def fit_many(
         if tick is not None and hasattr(tick, "close"):
             tick.close()
         if out is not None:
-            out.finish([r for r in rows if r is not None], keys)
+            out.finish(keys)
     return BatchResult([r for r in rows if r is not None])
 
 
 def _parallel(items, keys, todo, settings, workers, executor, per_task, finished) -> None:
     """Submit the tracks in chunks, a bounded number in flight; rows as they finish."""
     own = executor is None
+    before: set = set()
     if own:
         methods = multiprocessing.get_all_start_methods()
         context = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
-        executor = cf.ProcessPoolExecutor(workers, mp_context=context, initializer=_worker_init)
+        before = set(multiprocessing.active_children())
+        _POOL["spawning"] = True
+        executor = cf.ProcessPoolExecutor(
+            workers, mp_context=context, initializer=_worker_init, initargs=(os.getpid(),)
+        )
         capacity = workers
     else:  # an outside executor's size is unknown: keep a cluster's worth in flight
         capacity = max(workers, OUTSIDE_CAPACITY)
     chunks = [todo[k : k + max(1, per_task)] for k in range(0, len(todo), max(1, per_task))]
     pending: dict[cf.Future, list[int]] = {}
     queue = iter(chunks)
+    interrupted = False
     try:
         while True:
             while len(pending) < IN_FLIGHT_PER_WORKER * capacity:
@@ -569,12 +772,22 @@ def _parallel(items, keys, todo, settings, workers, executor, per_task, finished
                 for i, row in zip(chunk, results, strict=True):
                     finished(i, row)
     except BaseException:
+        interrupted = True
         for future in pending:
             future.cancel()
         raise
     finally:
         if own:
-            executor.shutdown(wait=True, cancel_futures=True)
+            _POOL["spawning"] = False
+            if interrupted:  # the tracks under way are not waited for: stop the workers
+                executor.shutdown(wait=False, cancel_futures=True)
+                workers_left = set(multiprocessing.active_children()) - before
+                for process in workers_left:
+                    process.terminate()
+                for process in workers_left:
+                    process.join(timeout=5)
+            else:
+                executor.shutdown(wait=True)
 
 
 def expand_inputs(args: list[str], exclude: tuple[str | Path, ...] = ()) -> list[str]:

@@ -1,11 +1,22 @@
-"""Exceptions that the command line turns into one-line messages."""
+"""Exceptions that the command line turns into one-line messages.
+
+Everything malinv raises on purpose is a :class:`MalinvError`: an :class:`InputError`
+(bad input: exit status 2) or a :class:`ComputationError` (no answer: exit status 1).
+``except malinv.MalinvError`` catches both. They keep the builtin bases they always
+had (``ValueError``, ``RuntimeError``), and they pickle, so that a process pool or a
+cluster hands them back intact.
+"""
 
 from __future__ import annotations
 
 import math
 
 
-class InputError(ValueError):
+class MalinvError(Exception):
+    """The base of every error malinv raises on purpose."""
+
+
+class InputError(MalinvError, ValueError):
     """Bad input: a file, a field or a command-line value that malinv cannot use.
 
     The message names where the problem is (``source``: a file path or ``"command
@@ -40,7 +51,7 @@ class IncompleteTrack(InputError):
     become a good one (``malinv filter --follow`` waits for it)."""
 
 
-class ComputationError(RuntimeError):
+class ComputationError(MalinvError, RuntimeError):
     """The computation could not give an answer (command-line exit status 1)."""
 
 
