@@ -51,6 +51,11 @@ class Prepared:
         The model's arithmetic.
     sigma_d
         The camera noise estimated from the track's differences, m.
+    thrust
+        The thrust mode asked for (``auto``, ``measured``, ``nominal``).
+    doubts
+        What in the log makes any estimate from it not a measurement (a tachometer
+        in the wrong unit).
     """
 
     track: Track
@@ -63,6 +68,8 @@ class Prepared:
     stated_noise: float | None
     units: str
     sigma_d: float
+    thrust: str = "auto"
+    doubts: tuple[str, ...] = ()
 
 
 def prepare(
@@ -108,7 +115,8 @@ def prepare(
         raise InputError("fit", "noise", f"must be a positive number, got {noise!r}")
     stated_noise = None if noise is None else float(noise) * tr.length_factor
     spins = check_spin_range(spin_range)
-    if spin_range is None:
+    doubts = tuple(d for d in [logs.spin_mixup(tr)] if d)
+    if spin_range is None and not doubts:
         spins = logs.spin_range_from(tr, spins)
     if "spin" not in free_names and not spins[0] <= values["spin"] <= spins[1]:
         spins = (min(spins[0], values["spin"]), max(spins[1], values["spin"]))
@@ -119,7 +127,9 @@ def prepare(
     sigma_d = noise_from_differences(np.stack([tr.x, tr.y], axis=1))
     f_scale = 2.0 * max(sigma_d, 1e-12)
     s = Search(problem, m, sigma_d, spins, stated_noise, tr.length_factor, tr.length_unit)
-    return Prepared(tr, m, nominal, curve, problem, s, f_scale, stated_noise, units, sigma_d)
+    return Prepared(
+        tr, m, nominal, curve, problem, s, f_scale, stated_noise, units, sigma_d, thrust, doubts
+    )
 
 
 @dataclass(frozen=True)
@@ -178,8 +188,14 @@ def finish(prep: Prepared, outcome: Outcome, started: float) -> FitResult:
             "stretch": curve.stretch,
             "onset_s": curve.onset,
             "load_cell_sigma_n": curve.noise,
+            "load_cell_offset_sigma_n": curve.noise_offset,
+            "load_cell_fraction": curve.noise_fraction,
             "curve_rms_n": curve.rms,
+            "shape_p": curve.shape_p,
             "shape_ok": curve.shape_ok,
+            "level_ok": curve.level_ok,
+            "unit_mixup": curve.unit_mixup(),
+            "insisted": prep.thrust == "measured",
         }
         extra = _thrust_covariance(problem, values_hat, prep.nominal, curve, jac)
         unc = replace(
@@ -214,6 +230,7 @@ def finish(prep: Prepared, outcome: Outcome, started: float) -> FitResult:
         estimator=o.estimator,
         seconds=time.perf_counter() - started,
         thrust=thrust_info,
+        doubts=prep.doubts,
     )
     return build_result(
         solve, prep.track, prep.missile, o.loss, prep.units, o.hac, prep.stated_noise

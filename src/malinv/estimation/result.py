@@ -131,6 +131,8 @@ class Solve:
     thrust
         The thrust that drove the model: ``{"source": "nominal"}``, or ``"measured"``
         with the load-cell curve's ``level``, ``stretch`` and ``onset_s``.
+    doubts
+        What in the log makes the estimate not a measurement, besides the thrust.
     """
 
     names: tuple[str, ...]
@@ -148,6 +150,7 @@ class Solve:
     estimator: str
     seconds: float
     thrust: dict = field(default_factory=lambda: {"source": "nominal"})
+    doubts: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True, repr=False)
@@ -201,6 +204,9 @@ class FitResult:
         The log's ``# key: value`` lines.
     thrust
         The thrust that drove the model (see :class:`Solve`).
+    doubts
+        Reasons, besides the goodness of fit, why the values are not a measurement
+        (e.g. a load cell whose level says its unit is wrong); each is also a warning.
     """
 
     parameters: dict[str, Estimate]
@@ -239,6 +245,7 @@ class FitResult:
     chisqr_unit: str = ""
     metadata: dict[str, str] = field(default_factory=dict)
     thrust: dict = field(default_factory=lambda: {"source": "nominal"})
+    doubts: tuple[str, ...] = ()
 
     def __repr__(self) -> str:
         parts = []
@@ -256,9 +263,9 @@ class FitResult:
 
     @property
     def measurement(self) -> bool:
-        """Whether the values are a measurement: converged, and the model describes
-        the track."""
-        return self.converged and (self.goodness is None or self.goodness.ok)
+        """Whether the values are a measurement: converged, the model describes the
+        track, and nothing else casts doubt on them (:attr:`doubts`)."""
+        return self.converged and (self.goodness is None or self.goodness.ok) and not self.doubts
 
     @property
     def residual_x(self) -> np.ndarray:
@@ -286,6 +293,7 @@ class FitResult:
             "detection": None if self.detection is None else self.detection.to_dict(),
             "goodness_of_fit": None if self.goodness is None else self.goodness.to_dict(),
             "measurement": self.measurement,
+            "doubts": list(self.doubts),
             "estimator": self.estimator,
             "track": self.source,
             "loss": self.loss,
@@ -433,7 +441,28 @@ def build_result(
         chisqr_unit=chi_unit,
         metadata=dict(track.metadata),
         thrust=dict(solve.thrust),
+        doubts=tuple(_doubts(solve)),
     )
+
+
+def _level_text(th: dict) -> str:
+    guess = f" (a thrust in {th['unit_mixup']}?)" if th.get("unit_mixup") else ""
+    return (
+        f"the load cell reads {th['level']:.3g} times the missile's thrust curve{guess}: "
+        "check the thrust column's unit and the missile"
+    )
+
+
+def _doubts(solve: Solve) -> list[str]:
+    """Why the values are not a measurement, besides the goodness of fit."""
+    out = [f"{d}, so the values are not a measurement." for d in solve.doubts]
+    th = solve.thrust
+    if th.get("source") == "measured" and not th["level_ok"] and not th["insisted"]:
+        out.append(
+            _level_text(th)
+            + ", so the values are not a measurement (--thrust measured takes it as it is)."
+        )
+    return out
 
 
 def _warnings(
@@ -453,9 +482,13 @@ def _warnings(
     if th.get("source") == "measured" and not th["shape_ok"]:
         out.append(
             f"the load cell is not the missile's thrust curve scaled and stretched (rms misfit "
-            f"{th['curve_rms_n']:.3g} N against its noise {th['load_cell_sigma_n']:.3g} N): the "
-            "thrust driving the model is approximate; check the missile's thrust table."
+            f"{th['curve_rms_n']:.3g} N against its noise {th['load_cell_sigma_n']:.3g} N, "
+            f"p = {th['shape_p']:.2g}): the thrust driving the model is approximate; check the "
+            "missile's thrust table."
         )
+    out.extend(_doubts(solve))
+    if th.get("source") == "measured" and not th["level_ok"] and th["insisted"]:
+        out.append(_level_text(th) + "; taken as measured, as --thrust measured insists.")
     if det is not None:
         if det.threshold is None:
             out.append(f"alpha cannot be determined: {det.method}.")

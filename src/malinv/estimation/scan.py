@@ -129,18 +129,11 @@ def _low_rank(rows: np.ndarray, tolerance: float = 1e-10) -> np.ndarray:
     return u[:, :r] * s[:r]
 
 
-def spectral_spins(t: np.ndarray, z: np.ndarray, max_spin: float, count: int = 3) -> list[float]:
-    """Signed frequencies (rev/s) of the strongest lines of the track's spiral.
-
-    The track z = x + i y is resampled uniformly, its drift (a degree-5 polynomial)
-    removed, and the strongest lines between 0.5 rev/s and ``max_spin`` (or the
-    Nyquist frequency) found in its zero-padded, Hann-windowed spectrum. The sign
-    tells the sense of rotation. Where the sampling is slower than twice
-    ``max_spin``, each line's aliases inside the range are returned too.
-    """
+def _spectrum(t: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """The amplitude spectrum of a track's spiral: ``z = x + i y`` resampled uniformly,
+    its drift (a degree-5 polynomial) removed, Hann-windowed and zero-padded; with
+    the frequencies (rev/s, signed: the sense of rotation) and the sampling rate."""
     n = len(t)
-    if n < 16:
-        return []
     grid = np.linspace(t[0], t[-1], n)
     zi = np.interp(grid, t, z.real) + 1j * np.interp(grid, t, z.imag)
     dt = grid[1] - grid[0]
@@ -151,7 +144,20 @@ def spectral_spins(t: np.ndarray, z: np.ndarray, max_spin: float, count: int = 3
     spectrum = np.abs(np.fft.fft(wobble * np.hanning(n), n_fft))
     freq = np.fft.fftfreq(n_fft, dt)
     spectrum[np.abs(freq) < 0.5] = 0.0
-    fs = 1.0 / dt
+    return freq, spectrum, 1.0 / dt
+
+
+def spectral_spins(t: np.ndarray, z: np.ndarray, max_spin: float, count: int = 3) -> list[float]:
+    """Signed frequencies (rev/s) of the strongest lines of the track's spiral.
+
+    The strongest lines between 0.5 rev/s and ``max_spin`` (or the Nyquist
+    frequency) of the track's spectrum (:func:`_spectrum`). The sign tells the sense
+    of rotation. Where the sampling is slower than twice ``max_spin``, each line's
+    aliases inside the range are returned too.
+    """
+    if len(t) < 16:
+        return []
+    freq, spectrum, fs = _spectrum(t, z)
     peaks: list[float] = []
     for _ in range(count):
         k = int(np.argmax(spectrum))
@@ -164,6 +170,18 @@ def spectral_spins(t: np.ndarray, z: np.ndarray, max_spin: float, count: int = 3
             if abs(s) <= max_spin and s not in peaks:
                 peaks.append(s)
     return peaks
+
+
+def strongest_line(t: np.ndarray, z: np.ndarray) -> tuple[float, float]:
+    """The strongest line of the track's spectrum (rev/s, signed) and its power over
+    the spectrum's median power (about 1 for noise alone; a spiral's line stands
+    hundreds of times above it)."""
+    if len(t) < 16:
+        return 0.0, 0.0
+    freq, spectrum, _ = _spectrum(t, z)
+    k = int(np.argmax(spectrum))
+    floor = float(np.median(spectrum[spectrum > 0] ** 2)) if np.any(spectrum > 0) else 0.0
+    return float(freq[k]), float(spectrum[k] ** 2) / max(floor, 1e-300)
 
 
 def motion_onset(t: np.ndarray, z: np.ndarray, sigma: float) -> float | None:

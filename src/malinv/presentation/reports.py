@@ -29,6 +29,8 @@ def verdict(result) -> str:
         return "NOT A MEASUREMENT: the model does not describe this track (see the warnings)"
     if not r.converged:
         return "NOT A MEASUREMENT: the estimator did not converge"
+    if r.doubts:
+        return "NOT A MEASUREMENT: " + r.doubts[0].split(", so the values")[0].rstrip(".")
     if det is None:
         return "measurement (alpha fixed: no detection test)"
     if det.threshold is None:
