@@ -330,6 +330,13 @@ class BatchResult:
         """The rows of the tracks that failed (their ``error`` says why)."""
         return [r for r in self.rows if r["status"] != "ok"]
 
+    def report(self, output: str | Path | None = None) -> str:
+        """One line: the tracks, how many succeeded and failed, and where the rows are
+        (``output``; :func:`malinv.presentation.reports.batch_report`)."""
+        from .presentation.reports import batch_report
+
+        return batch_report(self, None if output is None else str(output))
+
     def to_csv(self, path: str | Path | None = None) -> str:
         """The CSV text (written atomically to ``path`` too, when given)."""
         text = format_rows(self.rows)

@@ -266,6 +266,9 @@ class DesignResult:
         alpha, and the ring's clearance (in; negative: it hits).
     ring_radius_in
         The ring radius, in, or None.
+    shows
+        A budget term's misfit above this fraction of the camera noise fails the fit's
+        goodness of fit (:data:`SHOWS`).
     """
 
     missile: str
@@ -276,6 +279,7 @@ class DesignResult:
     verdict: dict[float, dict] = field(default_factory=dict)
     excursion: dict[float, dict] = field(default_factory=dict)
     ring_radius_in: float | None = None
+    shows: float = SHOWS
 
     def to_dict(self) -> dict:
         """The JSON object of ``malinv design --json``."""
@@ -308,16 +312,16 @@ class DesignResult:
 
     def report(self) -> str:
         """A text report: the precision table, each spin's budget and verdict, the
-        excursion."""
+        excursion (:func:`malinv.presentation.reports.design_report`)."""
+        from ..presentation.reports import design_report
+
         return design_report(self)
 
     def plot(self, path: str | Path) -> Path:
         """The bound against spin and the budget as bars (PNG, PDF or SVG)."""
-        from ..io.fileio import atomic_write
-        from ..presentation.plots import design_figure_writer
+        from ..presentation.plots import design_figure, save_figure
 
-        fmt = Path(path).suffix.lower().lstrip(".") or "png"
-        return atomic_write(path, design_figure_writer(self, fmt))
+        return save_figure(design_figure(self), path)
 
 
 def _values(spec, name: str) -> list[float]:
@@ -498,80 +502,3 @@ def _excursion(
         hits = np.flatnonzero(radius >= ring)
         out["hits_ring_at_s"] = float(run.t[hits[0]]) if hits.size else None
     return out
-
-
-def _fmt(v: float, digits: int = 3) -> str:
-    return f"{v:.{digits}g}"
-
-
-def design_report(r: DesignResult) -> str:
-    """The text report of :func:`design`."""
-    show = {"alpha": (1e6, "urad"), "phase": (1e3, "mrad"), "spin": (1.0, "rev/s")}
-    lines = [
-        f"malinv design: missile {r.missile}, camera noise {r.noise_in:g} in, free "
-        f"{', '.join(r.free)}",
-        "",
-        "Precision (Cramér-Rao bound, one standard deviation):",
-        "",
-    ]
-    head = ["spin [rev/s]", "rate [Hz]", "duration [s]", "alpha [mrad]"]
-    for n in r.free:
-        factor, unit = show.get(n, (1.0, "SI"))
-        head.append(f"sd {n} [{unit}]")
-    lines.append("  " + "  ".join(f"{h:>14}" for h in head))
-    for p in r.precision:
-        cells = [
-            f"{p['spin']:g}",
-            f"{p['rate_hz']:g}",
-            f"{p['duration_s']:g}",
-            f"{p['alpha'] * 1e3:g}",
-        ]
-        for n in r.free:
-            factor, _ = show.get(n, (1.0, ""))
-            cells.append(_fmt(p["crb"][n] * factor))
-        lines.append("  " + "  ".join(f"{c:>14}" for c in cells))
-    for spin, budget in r.budget.items():
-        v = r.verdict[spin]
-        lines += [
-            "",
-            f"Error budget at {spin:g} rev/s (bias when the fit assumes the nominal value):",
-            "",
-        ]
-        lines.append(
-            f"  {'term':<20} {'size':>14}  {'alpha [urad]':>13} {'phase [mrad]':>13} "
-            f"{'spin [rev/s]':>13} {'misfit [in]':>12}"
-        )
-        crb = next(p["crb"] for p in r.precision if p["spin"] == spin)
-        lines.append(
-            f"  {CAMERA + ' (bound)':<20} {r.noise_in:>11g} in  "
-            f"{crb['alpha'] * 1e6:>13.3g} {crb['phase'] * 1e3:>13.3g} "
-            f"{crb['spin']:>13.3g}"
-        )
-        for b in budget:
-            size = f"{b.size:g} {b.unit}" if b.unit != "fraction" else f"{100 * b.size:g} %"
-            mark = " shows" if b.shows else ""
-            lines.append(
-                f"  {b.term:<20} {size:>14}  {b.bias['alpha'] * 1e6:>+13.3g} "
-                f"{b.bias['phase'] * 1e3:>+13.3g} {b.bias['spin']:>+13.3g} "
-                f"{b.misfit_in:>12.2g}{mark}"
-            )
-        lines += [
-            "",
-            f"  ('shows': the misfit is above {SHOWS:g} of the camera noise, and the fit's "
-            "goodness of fit flags the track)",
-            f"  verdict: {v['text']}",
-        ]
-    lines += ["", "Excursion at the largest alpha:", ""]
-    for spin, e in r.excursion.items():
-        text = (
-            f"  {spin:g} rev/s, alpha {e['alpha'] * 1e3:g} mrad: nozzle up to "
-            f"{e['max_excursion_in']:.3g} in from the pivot's line (at {e['at_s']:.3g} s), "
-            f"nutation up to {e['max_nutation_rad']:.3g} rad"
-        )
-        if r.ring_radius_in is not None:
-            if e["hits_ring_at_s"] is None:
-                text += f"; clears the {r.ring_radius_in:g} in ring by {e['clearance_in']:.3g} in"
-            else:
-                text += f"; HITS the {r.ring_radius_in:g} in ring at {e['hits_ring_at_s']:.3g} s"
-        lines.append(text)
-    return "\n".join(lines)

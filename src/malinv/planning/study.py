@@ -130,35 +130,10 @@ class StudyResult:
         }
 
     def report(self) -> str:
-        """A text table."""
-        s = self.settings
-        perturb = ", ".join(f"{k} {v:g}" for k, v in s["perturb"].items()) or "none"
-        rho = s.get("noise_rho", 0.0)
-        noise_kind = f" AR(1) rho {rho:g}" if rho else ""
-        out = [
-            f"malinv study: missile {self.missile}, alpha {s['alpha'] * 1e3:g} mrad, phase "
-            f"{s['phase']:g} rad, {s['rate_hz']:g} Hz for {s['duration_s']:g} s, noise "
-            f"{s['noise_in']:g} in{noise_kind}, {s['runs']} runs per point, seed {s['seed']}; "
-            f"truth perturbed: {perturb}",
-            "",
-            f"  {'spin':>6} {'estimator':<9} {'parameter':<13} {'bias':>11} {'+/-':>10} "
-            f"{'sd':>10} {'bound':>10} {'sd/bound':>8} {'se/sd':>6} {'cover95':>7} "
-            + (f"{'HAC se/sd':>9} {'HAC cov':>7} " if rho else "")
-            + f"{'detect':>6} {'failed':>6}",
-        ]
-        for x in self.lines:
-            hac = ""
-            if rho:  # the Newey-West intervals, made for correlated noise
-                hac = f"{x.mean_stderr_hac / x.sd:>9.3f} {100 * x.coverage_hac:>6.1f}% "
-            out.append(
-                f"  {x.spin:>6g} {x.estimator:<9} {x.parameter:<13} {x.bias:>11.3g} "
-                f"{x.bias_se:>10.2g} {x.sd:>10.3g} {x.crb:>10.3g} {x.ratio:>8.3f} "
-                f"{x.honesty:>6.3f} {100 * x.coverage:>6.1f}% {hac}{100 * x.detected:>5.0f}% "
-                f"{x.failed:>6d}"
-            )
-        out.append("")
-        out.append("  (alpha and phase in rad, spin in rev/s, offsets in m, times in s)")
-        return "\n".join(out)
+        """A text table (:func:`malinv.presentation.reports.study_report`)."""
+        from ..presentation.reports import study_report
+
+        return study_report(self)
 
 
 def tracks_for(

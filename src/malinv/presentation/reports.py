@@ -1,6 +1,17 @@
-"""Plain-text reports of fit results, readable at a glance (in the manner of lmfit's
-``fit_report``): the verdict first, then the statistics, the parameters with their
-units, the correlations and the warnings."""
+"""Every text report of malinv, in one place (in the manner of lmfit's ``fit_report``).
+
+- :func:`fit_report`, :func:`filter_report`: an estimate, readable at a glance: the
+  verdict first, then the statistics, the parameters with their units, the
+  correlations and the warnings (the filter's report is the fit's with the filter's
+  line after the verdict); :func:`follow_line`: the filter's estimate while it
+  follows a live log;
+- :func:`design_report`, :func:`study_report`: a planned test and its Monte Carlo;
+- :func:`batch_report`, :func:`batch_failures`: a batch's summary and its failures.
+
+The results' ``report()`` methods call these. This module reads results by their
+documented fields and imports nothing of the estimators or the planning, so that
+every layer's result can use it.
+"""
 
 from __future__ import annotations
 
@@ -78,12 +89,54 @@ def fit_report(result, correlation_threshold: float = 0.5) -> str:
     interval (and the one corrected for correlated residuals), correlations above
     ``correlation_threshold``, and the warnings.
     """
+    return _join([*_header(result), *_body(result, correlation_threshold)])
+
+
+def filter_report(result, correlation_threshold: float = 0.5) -> str:
+    """Text report of a :class:`~malinv.estimation.filtering.FilterResult`: the fit's
+    report of the filter's final estimate, with the filter's passes and its mean
+    normalised innovation squared (NIS) against the band of a consistent filter after
+    the verdict."""
     r = result
-    hac_column = any(e.ci95_hac is not None for e in r.parameters.values())
-    lines = [
+    lo, hi = r.nis_band
+    passes = f"{r.n_starts} pass{'es' if r.n_starts != 1 else ''}"
+    last = " (the last re-centred on the one before)" if len(r.pass_summaries) > 1 else ""
+    line = (
+        f"  unscented Kalman filter, {passes}{last}; mean NIS {r.mean_nis:.3f} (95% band for a "
+        f"consistent filter {lo:.3f} to {hi:.3f})"
+    )
+    return _join([*_header(r), line, *_body(r, correlation_threshold)])
+
+
+def follow_line(result) -> str:
+    """One line of a filter's estimate while it follows a log: the last sample's time,
+    the samples so far, and each free parameter +/- its standard error."""
+    parts = []
+    for name in result.history.values:
+        est = result.parameters[name]
+        factor, unit = _DISPLAY.get(name, (1.0, est.unit))
+        se = "" if est.stderr is None else f" +/- {est.stderr * factor:.3g}"
+        parts.append(f"{name} {est.value * factor:.6g}{se} {unit}")
+    return f"t = {result.t[-1]:.4f} s, {result.n_samples} samples: " + ", ".join(parts)
+
+
+def _join(lines: list[str]) -> str:
+    return "\n".join(line.rstrip() for line in lines)
+
+
+def _header(r) -> list[str]:
+    """The estimator, the track and the verdict."""
+    return [
         f"malinv {'filter' if r.estimator == 'ukf' else 'fit'} of {r.source or 'a track'}: "
         f"missile {r.missile}, {r.units} units, {r.loss} loss",
         f"  {verdict(r)}",
+    ]
+
+
+def _body(r, correlation_threshold: float) -> list[str]:
+    """The statistics, the parameters, the correlations and the warnings."""
+    hac_column = any(e.ci95_hac is not None for e in r.parameters.values())
+    lines = [
         f"  {r.n_samples} samples, t = {r.t[0]:.4g} to {r.t[-1]:.4g} s, "
         f"{r.n_dropouts} dropout{'s' if r.n_dropouts != 1 else ''} skipped",
         f"  {'converged' if r.converged else 'NOT CONVERGED'} ({_work(r)}); rms residual "
@@ -149,4 +202,131 @@ def fit_report(result, correlation_threshold: float = 0.5) -> str:
         lines.append(f"  detection: {d.method}{extent}")
     for text in r.warnings:
         lines.append(f"  warning: {text}")
-    return "\n".join(line.rstrip() for line in lines)
+    return lines
+
+
+def design_report(result) -> str:
+    """Text report of a :class:`~malinv.planning.design.DesignResult`: the precision
+    table, each budget spin's error budget and verdict, and the excursion."""
+    r = result
+    show = {"alpha": (1e6, "urad"), "phase": (1e3, "mrad"), "spin": (1.0, "rev/s")}
+    lines = [
+        f"malinv design: missile {r.missile}, camera noise {r.noise_in:g} in, free "
+        f"{', '.join(r.free)}",
+        "",
+        "Precision (Cramér-Rao bound, one standard deviation):",
+        "",
+    ]
+    head = ["spin [rev/s]", "rate [Hz]", "duration [s]", "alpha [mrad]"]
+    for n in r.free:
+        factor, unit = show.get(n, (1.0, "SI"))
+        head.append(f"sd {n} [{unit}]")
+    lines.append("  " + "  ".join(f"{h:>14}" for h in head))
+    for p in r.precision:
+        cells = [
+            f"{p['spin']:g}",
+            f"{p['rate_hz']:g}",
+            f"{p['duration_s']:g}",
+            f"{p['alpha'] * 1e3:g}",
+        ]
+        for n in r.free:
+            factor, _ = show.get(n, (1.0, ""))
+            cells.append(f"{p['crb'][n] * factor:.3g}")
+        lines.append("  " + "  ".join(f"{c:>14}" for c in cells))
+    for spin, budget in r.budget.items():
+        v = r.verdict[spin]
+        lines += [
+            "",
+            f"Error budget at {spin:g} rev/s (bias when the fit assumes the nominal value):",
+            "",
+        ]
+        lines.append(
+            f"  {'term':<20} {'size':>14}  {'alpha [urad]':>13} {'phase [mrad]':>13} "
+            f"{'spin [rev/s]':>13} {'misfit [in]':>12}"
+        )
+        crb = next(p["crb"] for p in r.precision if p["spin"] == spin)
+        lines.append(
+            f"  {'camera noise (bound)':<20} {r.noise_in:>11g} in  "
+            f"{crb['alpha'] * 1e6:>13.3g} {crb['phase'] * 1e3:>13.3g} "
+            f"{crb['spin']:>13.3g}"
+        )
+        for b in budget:
+            size = f"{b.size:g} {b.unit}" if b.unit != "fraction" else f"{100 * b.size:g} %"
+            mark = " shows" if b.shows else ""
+            lines.append(
+                f"  {b.term:<20} {size:>14}  {b.bias['alpha'] * 1e6:>+13.3g} "
+                f"{b.bias['phase'] * 1e3:>+13.3g} {b.bias['spin']:>+13.3g} "
+                f"{b.misfit_in:>12.2g}{mark}"
+            )
+        lines += [
+            "",
+            f"  ('shows': the misfit is above {r.shows:g} of the camera noise, and the fit's "
+            "goodness of fit flags the track)",
+            f"  verdict: {v['text']}",
+        ]
+    lines += ["", "Excursion at the largest alpha:", ""]
+    for spin, e in r.excursion.items():
+        text = (
+            f"  {spin:g} rev/s, alpha {e['alpha'] * 1e3:g} mrad: nozzle up to "
+            f"{e['max_excursion_in']:.3g} in from the pivot's line (at {e['at_s']:.3g} s), "
+            f"nutation up to {e['max_nutation_rad']:.3g} rad"
+        )
+        if r.ring_radius_in is not None:
+            if e["hits_ring_at_s"] is None:
+                text += f"; clears the {r.ring_radius_in:g} in ring by {e['clearance_in']:.3g} in"
+            else:
+                text += f"; HITS the {r.ring_radius_in:g} in ring at {e['hits_ring_at_s']:.3g} s"
+        lines.append(text)
+    return "\n".join(lines)
+
+
+def study_report(result) -> str:
+    """Text table of a :class:`~malinv.planning.study.StudyResult`: per design point,
+    estimator and parameter, the bias, the scatter against the bound, the reported
+    standard error over the scatter, the coverage (Newey-West too when the noise is
+    correlated), the detection rate and the failures."""
+    s = result.settings
+    perturb = ", ".join(f"{k} {v:g}" for k, v in s["perturb"].items()) or "none"
+    rho = s.get("noise_rho", 0.0)
+    noise_kind = f" AR(1) rho {rho:g}" if rho else ""
+    out = [
+        f"malinv study: missile {result.missile}, alpha {s['alpha'] * 1e3:g} mrad, phase "
+        f"{s['phase']:g} rad, {s['rate_hz']:g} Hz for {s['duration_s']:g} s, noise "
+        f"{s['noise_in']:g} in{noise_kind}, {s['runs']} runs per point, seed {s['seed']}; "
+        f"truth perturbed: {perturb}",
+        "",
+        f"  {'spin':>6} {'estimator':<9} {'parameter':<13} {'bias':>11} {'+/-':>10} "
+        f"{'sd':>10} {'bound':>10} {'sd/bound':>8} {'se/sd':>6} {'cover95':>7} "
+        + (f"{'HAC se/sd':>9} {'HAC cov':>7} " if rho else "")
+        + f"{'detect':>6} {'failed':>6}",
+    ]
+    for x in result.lines:
+        hac = ""
+        if rho:  # the Newey-West intervals, made for correlated noise
+            hac = f"{x.mean_stderr_hac / x.sd:>9.3f} {100 * x.coverage_hac:>6.1f}% "
+        out.append(
+            f"  {x.spin:>6g} {x.estimator:<9} {x.parameter:<13} {x.bias:>11.3g} "
+            f"{x.bias_se:>10.2g} {x.sd:>10.3g} {x.crb:>10.3g} {x.ratio:>8.3f} "
+            f"{x.honesty:>6.3f} {100 * x.coverage:>6.1f}% {hac}{100 * x.detected:>5.0f}% "
+            f"{x.failed:>6d}"
+        )
+    out.append("")
+    out.append("  (alpha and phase in rad, spin in rev/s, offsets in m, times in s)")
+    return "\n".join(out)
+
+
+def batch_report(result, output: str | None = None) -> str:
+    """One line of a :class:`~malinv.batch.BatchResult`: how many tracks, how many
+    succeeded and failed, and where the rows are (``output``, when given)."""
+    where = "" if output is None else f"; rows in {output}"
+    return f"{len(result.rows)} tracks: {len(result.ok)} ok, {len(result.failed)} failed{where}"
+
+
+def batch_failures(result) -> list[str]:
+    """One line per failed track of a :class:`~malinv.batch.BatchResult`: the track
+    and its error (the track named once)."""
+    lines = []
+    for row in result.failed:
+        where = "" if row["error"].startswith(row["track"]) else f"{row['track']}: "
+        lines.append(f"{where}{row['error']}")
+    return lines
