@@ -321,9 +321,9 @@ class FitResult:
 
     def plot(self, path: str | Path) -> Path:
         """Write a figure of the fit to ``path`` (PNG, PDF or SVG by its extension)."""
-        from ..presentation.plots import plot_fit
+        from ..presentation.plots import fit_figure, save_figure
 
-        return plot_fit(self, path)
+        return save_figure(fit_figure(self), path)
 
 
 def _interval(value: float, se: float, q: float, name: str) -> tuple[float, float]:

@@ -1,41 +1,50 @@
-"""Figures of fit results (matplotlib, Agg backend, written atomically)."""
+"""Figures of results (matplotlib, Agg backend, written atomically).
+
+Each ``*_figure`` function draws a result as a :class:`matplotlib.figure.Figure`
+(no pyplot, no display); :func:`save_figure` writes one atomically, and
+:func:`figure_writer` gives the function that :func:`malinv.io.fileio.write_all`
+calls, so that a figure is written with a command's other outputs, all or none.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from ..io.fileio import atomic_write
 
+DPI = 110
 
-def plot_fit(result, path: str | Path) -> Path:
-    """Measured and fitted nozzle tracks in XY, and the residuals against time.
 
-    Parameters
-    ----------
-    result
-        A :class:`~malinv.estimation.result.FitResult`.
-    path
-        Output figure, written atomically; PNG, PDF or SVG by its extension.
-    """
+def figure_writer(figure, fmt: str = "png") -> Callable[[Path], None]:
+    """A function that saves ``figure`` (in ``fmt``: png, pdf or svg) to the path it
+    is given."""
+    return lambda tmp: figure.savefig(tmp, format=fmt, dpi=DPI)
+
+
+def save_figure(figure, path: str | Path) -> Path:
+    """Write ``figure`` to ``path`` atomically; PNG, PDF or SVG by its extension."""
     fmt = Path(path).suffix.lower().lstrip(".") or "png"
-    return atomic_write(path, fit_figure_writer(result, fmt))
+    return atomic_write(path, figure_writer(figure, fmt))
 
 
-def fit_figure_writer(result, fmt: str = "png"):
-    """A function that saves the fit figure (in ``fmt``: png, pdf or svg) to the path
-    it is given."""
+def _figure(**kwargs):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    r = result
-    u = r.length_unit
-    fig = Figure(figsize=(11, 4.8), layout="constrained")
+    fig = Figure(layout="constrained", **kwargs)
     FigureCanvasAgg(fig)
-    ax_xy, ax_res = fig.subplots(1, 2, width_ratios=[1.0, 1.3])
+    return fig
+
+
+def _track_panels(r, ax_xy, ax_res, model: str) -> None:
+    """The measured track and the model at the estimate in XY (with the pivot), and
+    the residuals against time with the +/- 2 sigma band of the noise."""
+    u = r.length_unit
     ax_xy.plot(r.x, r.y, ".", ms=2, color="0.55", label="measured")
-    ax_xy.plot(r.x_fit, r.y_fit, "-", lw=1.2, color="C0", label="fitted model")
+    ax_xy.plot(r.x_fit, r.y_fit, "-", lw=1.2, color="C0", label=model)
     pivot = (r.parameters["offset_x"].value, r.parameters["offset_y"].value)
     ax_xy.plot(*pivot, "k+", ms=10, label="pivot (below the ball joint)")
     ax_xy.set_aspect("equal", adjustable="datalim")
@@ -50,17 +59,36 @@ def fit_figure_writer(result, fmt: str = "png"):
     band = 2 * r.noise_sigma
     ax_res.axhspan(-band, band, color="0.85", zorder=0, label=f"+/- 2 sigma ({band:.3g} {u})")
     ax_res.set_xlabel("t [s]")
-    ax_res.set_ylabel(f"measured - fitted [{u}]")
+    ax_res.set_ylabel(f"measured - {model} [{u}]")
     ax_res.set_title("Residuals")
     ax_res.grid(True, alpha=0.3)
     ax_res.legend(loc="upper left", fontsize=8)
+    lim = np.nanmax(np.abs(np.concatenate([r.residual_x, r.residual_y, [band]])))
+    ax_res.set_ylim(-1.15 * lim, 1.15 * lim)
+
+
+def fit_figure(result):
+    """The fit: measured and fitted nozzle tracks in XY, and the residuals against
+    time.
+
+    Parameters
+    ----------
+    result
+        A :class:`~malinv.estimation.result.FitResult`.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    r = result
+    fig = _figure(figsize=(11, 4.8))
+    ax_xy, ax_res = fig.subplots(1, 2, width_ratios=[1.0, 1.3])
+    _track_panels(r, ax_xy, ax_res, "fitted model")
     alpha = r.parameters["alpha"]
     spin = r.parameters["spin"]
     text = f"alpha = {alpha.value * 1e3:.4g} mrad, spin = {spin.value:.4g} rev/s"
     fig.suptitle(f"malinv fit: {Path(r.source).name if r.source else 'track'} ({text})")
-    lim = np.nanmax(np.abs(np.concatenate([r.residual_x, r.residual_y, [band]])))
-    ax_res.set_ylim(-1.15 * lim, 1.15 * lim)
-    return lambda tmp: fig.savefig(tmp, format=fmt, dpi=110)
+    return fig
 
 
 _AXIS = {
@@ -72,23 +100,35 @@ _AXIS = {
 }
 
 
-def filter_figure_writer(result, fit=None, fmt: str = "png"):
-    """A function that saves the filter's figure to the path it is given: each free
-    parameter against time with its +/- 2 sigma band (and the fit's final value when
-    ``fit``, a :class:`~malinv.estimation.result.FitResult`, is given), and the innovations with
-    their predicted +/- 2 sigma bounds."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+def filter_figure(result):
+    """The filter, from its own result: the measured track and the model at the
+    filter's final estimate (XY, and the residuals against time); each free parameter
+    against time, the final pass's estimate with its +/- 2 sigma band, the first pass
+    and the final estimate; and the innovations with their predicted +/- 2 sigma
+    bounds.
 
+    Parameters
+    ----------
+    result
+        A :class:`~malinv.estimation.filtering.FilterResult`.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     r = result
     h = r.history
     u = r.length_unit
     names = list(h.values)
-    rows = len(names) + 2
-    fig = Figure(figsize=(10, 1.9 * rows + 0.6), layout="constrained")
-    FigureCanvasAgg(fig)
-    axes = fig.subplots(rows, 1, sharex=True)
-    for ax, name in zip(axes, names, strict=False):
+    rows = [["xy", "residual"], *([[n, n] for n in names]), ["X", "X"], ["Y", "Y"]]
+    fig = _figure(figsize=(11, 1.9 * (len(rows) - 1) + 4.4 + 0.6))
+    axes = fig.subplot_mosaic(rows, height_ratios=[2.3] + [1.0] * (len(rows) - 1))
+    _track_panels(r, axes["xy"], axes["residual"], "final estimate")
+    series = [axes[n] for n in [*names, "X", "Y"]]
+    for ax in series[1:]:
+        ax.sharex(series[0])
+    for name in names:
+        ax = axes[name]
         factor, label = _AXIS.get(name, (1.0, f"{name} [{u}]"))
         v, sd = h.values[name] * factor, h.sd[name] * factor
         ax.fill_between(h.t, v - 2 * sd, v + 2 * sd, color="C0", alpha=0.25, lw=0,
@@ -98,10 +138,9 @@ def filter_figure_writer(result, fit=None, fmt: str = "png"):
             g = r.first_pass
             ax.plot(g.t, g.values[name] * factor, color="C3", lw=0.8, ls=":",
                     label="first pass (from the scan's start)")  # fmt: skip
-        if fit is not None and fit.parameters[name].free:
-            ax.axhline(fit.parameters[name].value * factor, color="k", ls="--", lw=1.0,
-                       label=f"fit: {fit.parameters[name].value * factor:.6g}")  # fmt: skip
         final = r.parameters[name]
+        ax.axhline(final.value * factor, color="k", ls="--", lw=1.0,
+                   label=f"final estimate: {final.value * factor:.6g}")  # fmt: skip
         if final.stderr is not None:
             lo, hi = final.value - 3 * final.stderr, final.value + 3 * final.stderr
             spread = max(hi - lo, 1e-12) * factor
@@ -110,7 +149,8 @@ def filter_figure_writer(result, fit=None, fmt: str = "png"):
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
         ax.legend(loc="upper right", fontsize=7)
-    for k, (ax, axis) in enumerate(zip(axes[len(names) :], ("X", "Y"), strict=True)):
+    for k, axis in enumerate(("X", "Y")):
+        ax = axes[axis]
         nu, sd = h.innovation[:, k], h.innovation_sd[:, k]
         ax.plot(h.t, nu, lw=0.6, color=f"C{k + 1}", label=f"{axis} innovation")
         ax.plot(h.t, 2 * sd, color="k", lw=0.8, label="+/- 2 sigma (predicted)")
@@ -120,25 +160,33 @@ def filter_figure_writer(result, fit=None, fmt: str = "png"):
         ax.set_ylabel(f"{axis} innovation [{u}]")
         ax.grid(True, alpha=0.3)
         ax.legend(loc="upper right", fontsize=7)
-    axes[-1].set_xlabel("t [s]")
+    for ax in series[:-1]:
+        ax.tick_params(labelbottom=False)
+    series[-1].set_xlabel("t [s]")
     alpha = r.parameters["alpha"]
     fig.suptitle(
         f"malinv filter: {Path(r.source).name if r.source else 'log'} (alpha = "
         f"{alpha.value * 1e3:.4g} mrad, mean NIS {r.mean_nis:.3f})"
     )
-    return lambda tmp: fig.savefig(tmp, format=fmt, dpi=110)
+    return fig
 
 
-def design_figure_writer(result, fmt: str = "png"):
-    """A function that saves the design figure to the path it is given: the bound on
-    alpha against spin (one line per frame rate and duration, at the first alpha) and
-    the error budget of the first spin as bars, the camera's bound among them."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+def design_figure(result):
+    """The design: the bound on alpha against spin (one line per frame rate and
+    duration, at the first alpha) and the error budget of the first budget spin as
+    bars, the camera's bound among them.
 
+    Parameters
+    ----------
+    result
+        A :class:`~malinv.planning.design.DesignResult`.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     r = result
-    fig = Figure(figsize=(11, 4.6), layout="constrained")
-    FigureCanvasAgg(fig)
+    fig = _figure(figsize=(11, 4.6))
     ax_crb, ax_budget = fig.subplots(1, 2, width_ratios=[1.0, 1.15])
     first_alpha = r.precision[0]["alpha"]
     groups: dict[tuple[float, float], list] = {}
@@ -193,4 +241,4 @@ def design_figure_writer(result, fmt: str = "png"):
 
     title = textwrap.fill(f"malinv design: {r.missile}. {r.verdict[spin]['text']}", 140)
     fig.suptitle(title, fontsize=9)
-    return lambda tmp: fig.savefig(tmp, format=fmt, dpi=110)
+    return fig
