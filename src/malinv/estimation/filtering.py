@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
@@ -42,9 +43,10 @@ import numpy as np
 
 from ..dynamics.integrator import StepControl
 from ..dynamics.missile import Missile
-from ..errors import ComputationError, InputError
-from ..io.track import Track
+from ..errors import ComputationError, IncompleteTrack, InputError
+from ..io.track import Track, read_track
 from ..parameters import TWO_PI
+from ..presentation.reports import filter_report
 from . import ukf
 from .pipeline import Outcome, Prepared, finish, prepare
 from .result import FitResult
@@ -164,25 +166,16 @@ class FilterResult(FitResult):
         return out
 
     def report(self, correlation_threshold: float = 0.5) -> str:
-        """The fit's report with the filter's lines."""
-        text = super().report(correlation_threshold)
-        lo, hi = self.nis_band
-        last = " (the last re-centred on the one before)" if len(self.pass_summaries) > 1 else ""
-        extra = (
-            f"  unscented Kalman filter, {self.n_starts} pass{'es' if self.n_starts != 1 else ''}"
-            f"{last}; mean NIS {self.mean_nis:.3f} (95% band for a consistent filter {lo:.3f} "
-            f"to {hi:.3f})"
-        )
-        lines = text.splitlines()
-        lines.insert(2, extra)
-        return "\n".join(lines)
+        """A plain-text report (:func:`malinv.presentation.reports.filter_report`)."""
+        return filter_report(self, correlation_threshold)
 
-    def write_history(self, path: str | Path, inputs: tuple = ()) -> Path:
-        """Write the history CSV (``t [s]``, ``NAME [unit]``, ``NAME_sd [unit]``, ``nis``)
-        atomically."""
-        from ..io.fileio import atomic_write_text
+    def plot(self, path: str | Path) -> Path:
+        """Write the filter's figure to ``path`` (PNG, PDF or SVG by its extension):
+        the track and the model at the final estimate, each free parameter's history
+        and the innovations (:func:`malinv.presentation.plots.filter_figure`)."""
+        from ..presentation.plots import filter_figure, save_figure
 
-        return atomic_write_text(path, format_history(self), inputs)
+        return save_figure(filter_figure(self), path)
 
 
 def format_history(result: FilterResult) -> str:
@@ -534,6 +527,140 @@ def filter(
         nis_band=band,
         pass_summaries=tuple(summaries),
     )
+
+
+FOLLOW_POLL_S = 0.2  # how often a followed log is looked at
+
+
+@dataclass(frozen=True)
+class FollowUpdate:
+    """One step of :func:`follow`: the estimate for the data so far, or why there is
+    none yet.
+
+    Attributes
+    ----------
+    result
+        The filter's result for every complete line read so far, or None while
+        waiting.
+    waiting
+        Why there is no estimate (no header yet, too few samples, not enough of the
+        burn); empty with a result.
+    """
+
+    result: FilterResult | None
+    waiting: str = ""
+
+
+class Follow:
+    """A log that a running stand is still writing, filtered as it grows (made by
+    :func:`follow`).
+
+    Iterating yields a :class:`FollowUpdate` each time the file has grown and the
+    filter has run on its complete lines (a last line cut in the middle is read once
+    it is finished), and one each time the reason to wait changes. The file is looked
+    at every ``poll`` seconds and filtered no more often than twice the time the last
+    estimate took. The iteration ends when the file has not changed for ``timeout``
+    seconds; Ctrl-C (``KeyboardInterrupt``) reaches the caller, who may still ask for
+    :meth:`result`.
+
+    Raises
+    ------
+    InputError
+        On iteration: the file's first read fails for a reason that waiting cannot
+        cure (not a track at all).
+    """
+
+    def __init__(self, log: str | Path, timeout: float, poll: float, options: dict) -> None:
+        for name, value in (("timeout", timeout), ("poll", poll)):
+            if not (math.isfinite(value) and value > 0):
+                raise InputError("follow", name, f"must be a positive number of seconds, "
+                                 f"got {value!r}")  # fmt: skip
+        self.path = Path(log)
+        self.timeout = float(timeout)
+        self.poll = float(poll)
+        self.options = options
+
+    def __iter__(self) -> Iterator[FollowUpdate]:
+        last_size, last_run, cost = -1, -math.inf, 0.0
+        deadline = time.monotonic() + self.timeout
+        track = None
+        waiting = ""
+        while time.monotonic() < deadline:
+            size = self.path.stat().st_size if self.path.exists() else -1
+            now = time.monotonic()
+            if size != last_size and now - last_run >= max(self.poll, 2 * cost):
+                last_size, last_run = size, now
+                deadline = now + self.timeout
+                result = None
+                try:
+                    track = read_track(self.path, complete_lines=True) if size >= 0 else None
+                    if track is not None:
+                        started = time.perf_counter()
+                        result = filter(track, **self.options)
+                        cost = time.perf_counter() - started
+                except IncompleteTrack as exc:
+                    why = exc.problem
+                except (InputError, ComputationError) as exc:
+                    if track is None:
+                        raise
+                    why = str(exc)  # not enough of the burn yet: wait for more
+                else:
+                    why = ""
+                if result is not None:
+                    yield FollowUpdate(result)
+                elif why and why != waiting:
+                    yield FollowUpdate(None, why)
+                waiting = why
+            time.sleep(self.poll)
+
+    def result(self) -> FilterResult:
+        """The filter's result for every complete line of the log as it is now."""
+        return filter(read_track(self.path, complete_lines=True), **self.options)
+
+
+def follow(
+    log: str | Path,
+    timeout: float = 10.0,
+    poll: float = FOLLOW_POLL_S,
+    missile: Missile | str | None = None,
+    free: tuple[str, ...] | list[str] = (),
+    fixed: dict[str, float] | None = None,
+    thrust: str = "auto",
+    noise: float | None = None,
+    spin_range: tuple[float, float] | None = None,
+    options: FilterOptions | None = None,
+) -> Follow:
+    """Filter a test-stand log while it is being written (``malinv filter --follow``).
+
+    Parameters
+    ----------
+    log
+        The log's path (it need not exist yet).
+    timeout
+        Seconds without a change to the file after which the iteration ends.
+    poll
+        Seconds between looks at the file.
+    missile, free, fixed, thrust, noise, spin_range, options
+        As for :func:`filter`.
+
+    Returns
+    -------
+    Follow
+        Iterate over it for :class:`FollowUpdate` objects; its :meth:`Follow.result`
+        is the filter's result for the data at the end (after the timeout, or Ctrl-C).
+
+    Examples
+    --------
+    >>> live = follow("stand.csv", timeout=10.0)  # doctest: +SKIP
+    >>> for update in live:  # doctest: +SKIP
+    ...     print(update.waiting or update.result.value("alpha"))
+    >>> final = live.result()  # doctest: +SKIP
+    """
+    kwargs = {
+        "missile": missile, "free": free, "fixed": fixed, "thrust": thrust, "noise": noise,
+        "spin_range": spin_range, "options": options,
+    }  # fmt: skip
+    return Follow(log, timeout, poll, kwargs)
 
 
 def _theta(layout: ukf.Layout, free: tuple[str, ...]) -> list[int]:
