@@ -15,6 +15,7 @@ import numpy as np
 
 from .. import units
 from ..errors import InputError, finite
+from ..parameters import unit_of
 from . import _compiled, integrator, model
 from .integrator import DEFAULT_CONTROL, StepControl, nozzle_xy
 from .missile import Missile, load_missile
@@ -211,6 +212,28 @@ class SimulationResult:
             self.t.copy(), x, y, length_unit, channels=channels, metadata=dict(metadata or {}),
             source=source,
         )  # fmt: skip
+
+    def summary(self, length_unit: str = "in") -> dict:
+        """The run in numbers (``malinv simulate --json``): the missile, the parameters
+        with their units, the model's arithmetic, the samples, and the largest nozzle
+        radius, the final nozzle position (``length_unit``) and the largest nutation
+        (rad)."""
+        factor = units.length_factor(length_unit)
+        radius = float(np.hypot(self.x, self.y).max() / factor)
+        x, y = float(self.x[-1] / factor), float(self.y[-1] / factor)
+        return {
+            "missile": self.missile.name,
+            "parameters": {
+                k: {"value": v, "unit": unit_of(k, length_unit)} for k, v in self.params.items()
+            },
+            "units": self.units,
+            "inertia_rate_terms": self.inertia_rate_terms,
+            "n_samples": len(self.t),
+            "t_end": float(self.t[-1]),
+            "max_radius": {"value": radius, "unit": length_unit},
+            "final_position": {"x": x, "y": y, "unit": length_unit},
+            "max_theta": {"value": float(self.theta.max()), "unit": "rad"},
+        }
 
     def __repr__(self) -> str:
         p = ", ".join(f"{k}={v:.6g}" for k, v in self.params.items())
