@@ -321,12 +321,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    import numpy as np
-
     from .dynamics.missile import load_missile
     from .dynamics.simulation import default_times, simulate
     from .io.track import write_track
-    from .units import length_factor
 
     missile = load_missile(args.missile)
     if args.t_end * args.rate > MAX_SAMPLES:
@@ -348,7 +345,6 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         units=args.units,
         inertia_rate_terms=args.inertia_rates,
     )
-    factor = length_factor(args.length_unit)
     track = result.to_track(noise=args.noise, seed=args.seed, length_unit=args.length_unit)
     comments = [
         f"malinv simulate: missile={missile.name} alpha={args.alpha!r} rad "
@@ -361,165 +357,78 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         args.output, track.t, track.x, track.y, args.length_unit, comments, inputs=[args.missile]
     )
     if args.json:
-        summary = {
+        print(dumps({
             "output": str(args.output),
-            "missile": missile.name,
-            "parameters": {
-                "alpha": {"value": args.alpha, "unit": "rad"},
-                "phase": {"value": args.phase, "unit": "rad"},
-                "spin": {"value": args.spin, "unit": "rev/s"},
-                "ignition_time": {"value": args.ignition_time, "unit": "s"},
-            },
-            "units": args.units,
-            "inertia_rate_terms": args.inertia_rates,
-            "n_samples": len(t),
-            "t_end": float(t[-1]),
+            **result.summary(args.length_unit),
             "rate": args.rate,
             "noise_sigma": {"value": args.noise, "unit": args.length_unit},
             "seed": args.seed,
-            "max_radius": {
-                "value": float(np.hypot(result.x, result.y).max() / factor),
-                "unit": args.length_unit,
-            },
-            "final_position": {
-                "x": float(result.x[-1] / factor),
-                "y": float(result.y[-1] / factor),
-                "unit": args.length_unit,
-            },
-            "max_theta": {"value": float(result.theta.max()), "unit": "rad"},
-        }
-        print(dumps(summary))
+        }))  # fmt: skip
     return 0
 
 
 def _cmd_fit(args: argparse.Namespace) -> int:
     from .estimation.fitting import fit
-    from .io.fileio import check_targets, write_all
-    from .presentation.plots import fit_figure_writer
+    from .presentation.plots import fit_figure
 
+    inputs = [p for p in (args.track, args.missile) if p]
+    _check_outputs(args, inputs)
     result = fit(
         args.track,
         loss=args.loss,
         units=args.units,
         inertia_rate_terms=args.inertia_rates,
-        **_fit_arguments(args),
+        **_estimator_arguments(args),
     )
     text = dumps(result.to_dict())
-    inputs = [p for p in (args.track, args.missile) if p]
-    writers = []
-    if args.output is not None:
-        writers.append((args.output, lambda tmp: tmp.write_text(text + "\n", encoding="utf-8")))
-    if args.plot is not None:
-        check_targets([t for t, _ in writers] + [args.plot], inputs)
-        writers.append((args.plot, fit_figure_writer(result, plot_format(args.plot))))
-    write_all(writers, inputs)  # all outputs or none, never over an input
+    _write_outputs(args, inputs, text, figure=lambda: fit_figure(result))
     print(text if args.json else result.report())
     return 0
 
 
-def _fit_arguments(args: argparse.Namespace) -> dict:
-    """The estimator keywords shared by ``fit`` and ``filter``."""
-    free = parse_names(args.free, "--free") if args.free else []
-    fixed = parse_fix(args.fix) if args.fix else {}
-    both = [n for n in free if n in fixed]
-    if both:
-        raise InputError(
-            "command line", "--free/--fix", f"{', '.join(both)} is both free and fixed"
-        )
-    spin_range = parse_range(args.spin_range, "--spin-range") if args.spin_range else None
+def _estimator_arguments(args: argparse.Namespace) -> dict:
+    """The estimator keywords shared by ``fit``, ``filter`` and ``batch``."""
     return {
         "missile": args.missile,
-        "free": free,
-        "fixed": fixed,
+        "free": parse_names(args.free, "--free") if args.free else [],
+        "fixed": parse_fix(args.fix) if args.fix else {},
         "noise": args.noise,
-        "spin_range": spin_range,
+        "spin_range": parse_range(args.spin_range, "--spin-range") if args.spin_range else None,
         "thrust": args.thrust,
     }
 
 
-def _progress(result, n: int, stream) -> None:
-    parts = []
-    for name in result.history.values:
-        est = result.parameters[name]
-        factor, unit = (1e3, "mrad") if name == "alpha" else (1.0, est.unit)
-        se = "" if est.stderr is None else f" +/- {est.stderr * factor:.3g}"
-        parts.append(f"{name} {est.value * factor:.6g}{se} {unit}")
-    print(f"t = {result.t[-1]:.4f} s, {n} samples: " + ", ".join(parts), file=stream, flush=True)
-
-
 def _follow(args: argparse.Namespace, kwargs: dict):
-    """Filter a log while it grows; the result for the data at the end (timeout or
-    Ctrl-C)."""
-    import time
+    """Print the filter's estimates while the log grows; the result for the data at
+    the end (timeout or Ctrl-C)."""
+    from .estimation.filtering import follow
+    from .presentation.reports import follow_line
 
-    from .errors import IncompleteTrack
-    from .estimation.filtering import filter as run_filter
-    from .io.track import read_track
-
-    path = Path(args.log)
+    live = follow(args.log, timeout=args.timeout, **kwargs)
     stream = sys.stderr if args.json else sys.stdout
-    poll, last_size, last_run, cost = 0.2, -1, -math.inf, 0.0
-    deadline = time.monotonic() + args.timeout
-    result = track = None
-    waiting = ""
     try:
-        while time.monotonic() < deadline:
-            size = path.stat().st_size if path.exists() else -1
-            now = time.monotonic()
-            if size != last_size and now - last_run >= max(poll, 2 * cost):
-                last_size, last_run = size, now
-                deadline = now + args.timeout
-                try:
-                    track = read_track(path, complete_lines=True) if size >= 0 else None
-                    if track is not None:
-                        started = time.perf_counter()
-                        result = run_filter(track, **kwargs)
-                        cost = time.perf_counter() - started
-                        _progress(result, len(track.t), stream)
-                except IncompleteTrack as exc:
-                    why = exc.problem
-                except (InputError, ComputationError) as exc:
-                    if track is None:
-                        raise
-                    why = str(exc)  # not enough of the burn yet: wait for more
-                else:
-                    why = ""
-                if why and why != waiting:
-                    print(f"malinv: waiting: {why}", file=sys.stderr, flush=True)
-                waiting = why
-            time.sleep(poll)
+        for update in live:
+            if update.result is None:
+                print(f"malinv: waiting: {update.waiting}", file=sys.stderr, flush=True)
+            else:
+                print(follow_line(update.result), file=stream, flush=True)
     except KeyboardInterrupt:
         print("malinv: interrupted: the result for the data so far", file=sys.stderr)
-    track = read_track(path, complete_lines=True)
-    return run_filter(track, **kwargs)
+    return live.result()
 
 
 def _cmd_filter(args: argparse.Namespace) -> int:
     from .estimation.filtering import filter as run_filter
     from .estimation.filtering import format_history
-    from .io.fileio import check_targets, write_all
-    from .presentation.plots import filter_figure_writer
+    from .presentation.plots import filter_figure
 
-    kwargs = _fit_arguments(args)
+    kwargs = _estimator_arguments(args)
     inputs = [p for p in (args.log, args.missile) if p]
-    targets = [t for t in (args.output, args.history, args.plot) if t is not None]
-    check_targets(targets, inputs)
-    if args.plot is not None:
-        plot_format(args.plot)
+    _check_outputs(args, inputs)
     result = _follow(args, kwargs) if args.follow else run_filter(args.log, **kwargs)
     text = dumps(result.to_dict())
-    writers = []
-    if args.output is not None:
-        writers.append((args.output, lambda tmp: tmp.write_text(text + "\n", encoding="utf-8")))
-    if args.history is not None:
-        history = format_history(result)
-        writers.append((args.history, lambda tmp: tmp.write_text(history, encoding="utf-8")))
-    if args.plot is not None:
-        from .estimation.fitting import fit
-
-        fitted = fit(args.log, **{k: v for k, v in kwargs.items()})
-        writers.append((args.plot, filter_figure_writer(result, fitted, plot_format(args.plot))))
-    write_all(writers, inputs)  # all outputs or none, never over an input
+    _write_outputs(args, inputs, text, figure=lambda: filter_figure(result),
+                   history=lambda: format_history(result))  # fmt: skip
     print(text if args.json else result.report())
     return 0
 
@@ -527,8 +436,9 @@ def _cmd_filter(args: argparse.Namespace) -> int:
 def _cmd_batch(args: argparse.Namespace) -> int:
     from .batch import expand_inputs, fit_many
     from .io.fileio import check_targets
+    from .presentation.reports import batch_failures
 
-    kwargs = _fit_arguments(args)
+    kwargs = _estimator_arguments(args)
     tracks = expand_inputs(args.tracks, exclude=(args.output,))
     check_targets([args.output], [*tracks, *([args.missile] if args.missile else [])])
     client, executor = _executor(args.scheduler)
@@ -542,12 +452,10 @@ def _cmd_batch(args: argparse.Namespace) -> int:
     finally:
         if client is not None:
             client.close()
-    failed = len(result.failed)
-    print(f"{len(result.rows)} tracks: {len(result.ok)} ok, {failed} failed; rows in {args.output}")
-    for row in result.failed:
-        where = "" if row["error"].startswith(row["track"]) else f"{row['track']}: "
-        print(f"malinv: failed: {where}{row['error']}", file=sys.stderr)
-    return 1 if failed else 0
+    print(result.report(args.output))
+    for line in batch_failures(result):
+        print(f"malinv: failed: {line}", file=sys.stderr)
+    return 1 if result.failed else 0
 
 
 def parse_values(text: str, flag: str) -> list[float]:
@@ -588,23 +496,43 @@ def _executor(address: str | None):
     return client, client.get_executor()
 
 
-def _write_json_and_plot(args, text: str, plot_writer=None, inputs=()) -> None:
-    from .io.fileio import check_targets, write_all
+def _check_outputs(args: argparse.Namespace, inputs: list[str]) -> None:
+    """Refuse a command's output paths (``-o``, ``--plot``, ``--history``) before any
+    work: a folder, an input, two outputs that are one file, a plot's extension."""
+    from .io.fileio import check_targets
+
+    targets = [getattr(args, name, None) for name in ("output", "plot", "history")]
+    check_targets([t for t in targets if t is not None], inputs)
+    if getattr(args, "plot", None) is not None:
+        plot_format(args.plot)
+
+
+def _write_outputs(args, inputs, text: str, figure=None, history=None) -> None:
+    """Write a command's outputs all or none, never over an input: ``-o`` (the JSON
+    ``text``), ``--plot`` (the Figure that ``figure()`` draws) and ``--history`` (the
+    CSV text ``history()`` gives)."""
+    from .io.fileio import write_all
+
+    def text_writer(content: str):
+        return lambda tmp: tmp.write_text(content, encoding="utf-8")
 
     writers = []
     if args.output is not None:
-        writers.append((args.output, lambda tmp: tmp.write_text(text + "\n", encoding="utf-8")))
-    if plot_writer is not None:
-        writers.append((args.plot, plot_writer))
-    check_targets([t for t, _ in writers], inputs)
+        writers.append((args.output, text_writer(text + "\n")))
+    if getattr(args, "plot", None) is not None:
+        from .presentation.plots import figure_writer
+
+        writers.append((args.plot, figure_writer(figure(), plot_format(args.plot))))
+    if getattr(args, "history", None) is not None:
+        writers.append((args.history, text_writer(history())))
     write_all(writers, inputs)
 
 
 def _cmd_design(args: argparse.Namespace) -> int:
     from .planning.design import design, parse_sizes
+    from .presentation.plots import design_figure
 
-    if args.plot is not None:
-        plot_format(args.plot)
+    _check_outputs(args, [args.missile])
     result = design(
         args.missile,
         spins=parse_values(args.spin, "--spin"),
@@ -620,12 +548,7 @@ def _cmd_design(args: argparse.Namespace) -> int:
         budget_spins=parse_values(args.budget_at, "--budget-at") if args.budget_at else None,
     )
     text = dumps(result.to_dict())
-    writer = None
-    if args.plot is not None:
-        from .presentation.plots import design_figure_writer
-
-        writer = design_figure_writer(result, plot_format(args.plot))
-    _write_json_and_plot(args, text, writer, [args.missile])
+    _write_outputs(args, [args.missile], text, figure=lambda: design_figure(result))
     print(text if args.json else result.report())
     return 0
 
@@ -634,6 +557,7 @@ def _cmd_study(args: argparse.Namespace) -> int:
     from .planning.design import parse_sizes
     from .planning.study import study
 
+    _check_outputs(args, [args.missile])
     client, executor = _executor(args.scheduler)
     try:
         result = study(
@@ -660,7 +584,7 @@ def _cmd_study(args: argparse.Namespace) -> int:
         if client is not None:
             client.close()
     text = dumps(result.to_dict())
-    _write_json_and_plot(args, text, None, [args.missile])
+    _write_outputs(args, [args.missile], text)
     print(text if args.json else result.report())
     return 0
 
