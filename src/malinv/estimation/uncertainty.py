@@ -104,16 +104,6 @@ def flat_directions(jac: np.ndarray, names: list[str]) -> tuple[tuple[str, ...],
     return tuple(groups)
 
 
-def gauss_newton_decrement(jac: np.ndarray, residual: np.ndarray) -> float:
-    """RSS reduction a Gauss-Newton step would still give (m^2); ~0 at an optimum.
-
-    Flat (confounded) directions are left out, so a fit that has stopped only
-    along a valley of equal cost counts as converged.
-    """
-    g = jac.T @ residual
-    return float(g @ information_inverse(jac, rcond=1.0 / math.sqrt(MAX_VIF)) @ g)
-
-
 def _lag_one(series: tuple[np.ndarray, ...]) -> float:
     """Pooled lag-1 autocorrelation of residual series, clipped to +-0.97."""
     rho = 0.0
