@@ -130,6 +130,21 @@ def test_the_command_line_writes_one_row_per_track_and_exits_1(lot, tmp_path, ca
     assert main(["batch", str(lot[0]), str(lot[1]), "-o", str(good)]) == 0
 
 
+def test_the_batch_report_counts_the_rows_and_names_each_failed_track_once():
+    from malinv.presentation.reports import batch_failures
+
+    ok = dict(batch.error_row("a.csv", ""), status="ok")
+    rows = [ok, batch.error_row("b.csv", "b.csv: line 3: 'oops' is not a number"),
+            batch.error_row("c.csv", "the filter failed at t = 0.1 s")]  # fmt: skip
+    result = batch.BatchResult(rows)
+    assert result.report() == "3 tracks: 1 ok, 2 failed"
+    assert result.report(Path("out.csv")) == "3 tracks: 1 ok, 2 failed; rows in out.csv"
+    assert batch_failures(result) == [
+        "b.csv: line 3: 'oops' is not a number",
+        "c.csv: the filter failed at t = 0.1 s",
+    ]
+
+
 def test_an_existing_output_needs_resume(lot, tmp_path, capsys):
     out = tmp_path / "results.csv"
     out.write_text("keep me\n")

@@ -139,3 +139,25 @@ def test_a_write_that_fails_half_way_leaves_the_old_file_and_no_temporary(tmp_pa
     assert out.read_text() == "precious"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.csv"]
     assert "cannot write" in proc.stderr and proc.stderr.count("\n") == 1
+
+
+def test_the_summary_is_the_runs_numbers_in_the_asked_unit():
+    run = simulate("report-typical", 0.002, 0.3, 4.0, t=np.linspace(0.0, 0.6, 301),
+                   thrust_scale=1.05)  # fmt: skip
+    inches, mm = run.summary(), run.summary("mm")
+    radius = np.hypot(run.x, run.y)
+    assert inches["max_radius"] == {"value": radius.max() / INCH_M, "unit": "in"}
+    assert mm["max_radius"]["value"] == pytest.approx(radius.max() * 1e3, rel=1e-15)
+    final = mm["final_position"]
+    assert (final["x"], final["y"]) == pytest.approx((run.x[-1] * 1e3, run.y[-1] * 1e3), 1e-15)
+    assert final["unit"] == "mm"
+    assert inches["max_theta"] == {"value": run.theta.max(), "unit": "rad"}
+    assert inches["parameters"] == {
+        "alpha": {"value": 0.002, "unit": "rad"},
+        "phase": {"value": 0.3, "unit": "rad"},
+        "spin": {"value": 4.0, "unit": "rev/s"},
+        "ignition_time": {"value": 0.0, "unit": "s"},
+        "thrust_scale": {"value": 1.05, "unit": "1"},
+    }
+    assert (inches["n_samples"], inches["t_end"], inches["missile"]) == (301, 0.6, "report-typical")
+    assert inches["units"] == "consistent" and inches["inertia_rate_terms"] is False

@@ -261,11 +261,72 @@ def test_the_history_ends_near_the_final_estimate(tmp_path):
     assert result.first_pass.t.size == (result.n_samples + 1) // 2  # every other sample
 
 
-def test_the_plot_is_written(tmp_path, capsys):
+@pytest.fixture(scope="module")
+def hot_filter():
+    return malinv.filter(DATA / "log_hot_motor.csv")
+
+
+def test_the_figure_draws_the_filters_own_result(hot_filter):
+    from malinv.presentation.plots import filter_figure
+
+    r = hot_filter
+    fig = filter_figure(r)
+    axes = {ax.get_ylabel(): ax for ax in fig.axes}
+    assert set(axes) == {"Y [in]", "measured - final estimate [in]", "alpha [mrad]",
+                         "phase [rad]", "spin [rev/s]", "X innovation [in]",
+                         "Y innovation [in]"}  # fmt: skip
+    assert axes["Y [in]"].get_xlabel() == "X [in]"
+    assert axes["Y innovation [in]"].get_xlabel() == "t [s]"
+    labels = [line.get_label() for ax in fig.axes for line in ax.get_lines()]
+    assert not any("fit" in label for label in labels)  # the filter's figure, no fit's
+    lines = {line.get_label(): line for line in axes["Y [in]"].get_lines()}
+    np.testing.assert_array_equal(lines["final estimate"].get_xdata(), r.x_fit)
+    np.testing.assert_array_equal(lines["final estimate"].get_ydata(), r.y_fit)
+    for name, factor in (("alpha", 1e3), ("phase", 1.0), ("spin", 1.0)):
+        ax = axes[{"alpha": "alpha [mrad]", "phase": "phase [rad]", "spin": "spin [rev/s]"}[name]]
+        drawn = {line.get_label(): line for line in ax.get_lines()}
+        value = r.parameters[name].value * factor
+        final = drawn[f"final estimate: {value:.6g}"]
+        assert list(final.get_ydata()) == [value, value]
+        np.testing.assert_array_equal(drawn["filter estimate"].get_ydata(),
+                                      r.history.values[name] * factor)  # fmt: skip
+        np.testing.assert_array_equal(drawn["filter estimate"].get_xdata(), r.history.t)
+        first = drawn["first pass (from the scan's start)"]
+        np.testing.assert_array_equal(first.get_ydata(), r.first_pass.values[name] * factor)
+    innovation = {line.get_label(): line for line in axes["X innovation [in]"].get_lines()}
+    np.testing.assert_array_equal(
+        innovation["X innovation"].get_ydata(), r.history.innovation[:, 0]
+    )
+
+
+def test_the_plot_is_the_filters_without_a_fit(tmp_path, monkeypatch, capsys):
+    from malinv.estimation import fitting
+
+    def no_fit(*args, **kwargs):
+        raise AssertionError("filter --plot ran a fit")
+
+    monkeypatch.setattr(fitting, "fit", no_fit)
     png = tmp_path / "f.png"
     assert main(["filter", str(DATA / "track_5rps.csv"), "--plot", str(png)]) == 0
-    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "malinv filter of" in capsys.readouterr().out
+    result = malinv.filter(DATA / "track_5rps.csv")
+    path = result.plot(tmp_path / "g.png")  # the result's own method draws the same figure
+    assert path.stat().st_size == pytest.approx(png.stat().st_size, rel=0.02)
+
+
+def test_the_report_is_the_fits_with_the_filters_line(hot_filter):
+    from malinv.presentation.reports import filter_report, fit_report
+
+    r = hot_filter
+    lines = filter_report(r).splitlines()
+    lo, hi = r.nis_band
+    assert lines[2] == (
+        f"  unscented Kalman filter, 2 passes (the last re-centred on the one before); mean NIS "
+        f"{r.mean_nis:.3f} (95% band for a consistent filter {lo:.3f} to {hi:.3f})"
+    )
+    assert lines[:2] + lines[3:] == fit_report(r).splitlines()
+    assert r.report() == filter_report(r) and lines[0].startswith("malinv filter of ")
 
 
 def test_a_filter_failure_is_exit_1_in_one_line(monkeypatch, tmp_path, capsys):
@@ -300,13 +361,14 @@ def _writer(
     return threading.Thread(target=run, daemon=True)
 
 
-def test_follow_filters_a_file_that_is_still_being_written(tmp_path, capsys):
+def test_follow_filters_a_file_that_is_still_being_written(tmp_path, monkeypatch, capsys):
     live, hist = tmp_path / "live.csv", tmp_path / "h.csv"
-    writer = _writer(DATA / "log_hot_motor.csv", live, 12, 0.15)
-    writer.start()
-    code = main(["filter", str(live), "--follow", "--timeout", "1.5", "--json",
+    data = (DATA / "log_hot_motor.csv").read_bytes()
+    cuts = np.linspace(0, len(data), 7).astype(int)  # pieces cut mid-line
+    live.write_bytes(b"")
+    _growing(live, [data[a:b] for a, b in itertools.pairwise(cuts)], monkeypatch)
+    code = main(["filter", str(live), "--follow", "--timeout", "25", "--json",
                  "--history", str(hist)])  # fmt: skip
-    writer.join()
     assert code == 0
     captured = capsys.readouterr()
     followed = json.loads(captured.out)
@@ -348,6 +410,56 @@ def test_follow_waits_for_a_file_that_has_no_header_yet(tmp_path, capsys):
     assert main(["filter", str(live), "--follow", "--timeout", "1.5"]) == 0
     writer.join()
     assert "malinv: waiting: no header row" in capsys.readouterr().err
+
+
+def _growing(target: Path, pieces: list[bytes], monkeypatch) -> None:
+    """Make ``target`` grow by one piece at each of follow's sleeps, on a clock that
+    only those sleeps advance (10 s each): the follow sees every piece, whatever the
+    machine's load."""
+    clock = {"now": 0.0}
+    queue = list(pieces)
+
+    def sleep(seconds: float) -> None:
+        clock["now"] += 10.0
+        if queue:
+            with open(target, "ab") as f:
+                f.write(queue.pop(0))
+
+    monkeypatch.setattr(time, "monotonic", lambda: clock["now"])
+    monkeypatch.setattr(time, "sleep", sleep)
+
+
+def test_follow_yields_an_estimate_for_each_growth_and_the_result_at_the_end(tmp_path, monkeypatch):
+    data = (DATA / "log_hot_motor.csv").read_bytes()
+    header = data.index(b"\nt ") + 1  # the metadata lines, then the header row
+    cuts = [header, len(data) // 2 + 7, 3 * len(data) // 4 + 3, len(data)]
+    live = tmp_path / "live.csv"
+    live.write_bytes(data[:header])
+    _growing(live, [data[a:b] for a, b in itertools.pairwise(cuts)], monkeypatch)
+    follower = filtering.follow(live, timeout=25.0)
+    updates = list(follower)
+    assert updates[0].result is None and "no header row" in updates[0].waiting
+    results = [u.result for u in updates if u.result is not None]
+    so_far = tmp_path / "so_far.csv"
+    samples = []
+    for cut in cuts[1:]:  # the complete lines of each stage (two end mid-line)
+        so_far.write_bytes(data[: data.rindex(b"\n", 0, cut) + 1])
+        samples.append(len(read_track(so_far).t))
+    whole = malinv.filter(DATA / "log_hot_motor.csv")
+    assert [r.n_samples for r in results] == samples and samples[-1] == whole.n_samples
+    final = follower.result()
+    assert final.value("alpha") == pytest.approx(whole.value("alpha"), rel=1e-12)
+    assert final.n_samples == whole.n_samples
+
+
+def test_follow_refuses_a_file_that_is_no_track_and_a_bad_timeout(tmp_path, monkeypatch):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,x\n" + "".join(f"{k},{k}\n" for k in range(30)))
+    _growing(bad, [], monkeypatch)
+    with pytest.raises(malinv.InputError, match=r"bad\.csv"):
+        list(filtering.follow(bad, timeout=25.0))
+    with pytest.raises(malinv.InputError, match="timeout"):
+        filtering.follow(bad, timeout=0.0)
 
 
 def test_filter_on_a_written_log_matches_the_track_object(tmp_path):
