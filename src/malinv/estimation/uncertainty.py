@@ -191,10 +191,6 @@ class Uncertainty:
         se = np.sqrt(np.clip(np.diag(self.covariance), 1e-300, None))
         return np.clip(self.covariance / np.outer(se, se), -1.0, 1.0)
 
-    def determined(self, name: str) -> bool:
-        """Whether the information matrix determines ``name``."""
-        return name not in self.no_effect and not any(name in g for g in self.confounded)
-
 
 def analyse(
     names: list[str],
