@@ -8,7 +8,9 @@ what is generated:
   block becomes ``$ malinv ARGS`` and what the command printed (stdout, then stderr),
   with ``[exit N]`` after a non-zero exit;
 - a fenced ``python`` block preceded by ``<!-- python -->`` and followed by
-  ``<!-- output -->`` and a fenced block: that block becomes what the code printed.
+  ``<!-- output -->`` and a fenced block: that block becomes what the code printed;
+- a line ``<!-- modules -->`` before a fenced block: the block becomes the module map
+  of ``src/malinv`` drawn from the code's imports (:func:`module_map`).
 
 Commands and code run in a scratch folder holding a copy of ``data/``, so relative
 paths like ``data/track_5rps.csv`` work and nothing is written into the repository,
@@ -22,6 +24,7 @@ they are the only thing that differs between runs.
 
 from __future__ import annotations
 
+import ast
 import contextlib
 import io
 import os
@@ -37,6 +40,8 @@ ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"
 FENCE = re.compile(r"^```")
 RUN = re.compile(r"^<!-- malinv: (.*) -->$")
+SRC = ROOT / "src" / "malinv"
+FOUNDATION = "foundation"  # the top-level modules every layer may use
 VOLATILE = [(re.compile(r'("seconds": )[-0-9.e+]+'), r"\1…")]
 
 
@@ -78,6 +83,103 @@ def _run_python(code: str) -> str:
     return _normalise(out.getvalue())
 
 
+def module_imports() -> dict[str, set[str]]:
+    """Every module of ``src/malinv`` (dotted, without ``malinv.``) and the malinv
+    modules it imports: at the top, inside functions or for type checkers alike."""
+    modules = {}
+    for path in sorted(SRC.rglob("*.py")):
+        parts = list(path.relative_to(SRC).with_suffix("").parts)
+        package = parts[:-1]
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        modules[".".join(parts) or "__init__"] = (path, package)
+    graph = {}
+    for name, (path, package) in modules.items():
+        found = set()
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            targets = []
+            if isinstance(node, ast.ImportFrom) and node.level:
+                base = package[: len(package) - node.level + 1]
+                stem = ".".join([*base, *([node.module] if node.module else [])])
+                targets = [f"{stem}.{a.name}" if stem else a.name for a in node.names]
+                targets = [t if t in modules else stem for t in targets]
+            elif isinstance(node, ast.ImportFrom) and (node.module or "").startswith("malinv."):
+                stem = node.module.removeprefix("malinv.")
+                targets = [f"{stem}.{a.name}" if f"{stem}.{a.name}" in modules else stem
+                           for a in node.names]  # fmt: skip
+            elif isinstance(node, ast.Import):
+                targets = [a.name.removeprefix("malinv.") for a in node.names]
+            found.update(t for t in targets if t in modules and t != name)
+        graph[name] = found
+    return graph
+
+
+def module_map() -> str:
+    """The layers (packages, and the top-level modules batch and cli) from the command
+    line down, each with the layers it imports, then every module with the malinv
+    modules it imports. A layer's floor is one above the highest it imports, so every
+    arrow points down the page (an import cycle between layers is an error); the
+    facade (``__init__``, which imports its names on first use) and the packages'
+    ``__init__`` files are left out."""
+    every = module_imports()
+    inits = {m for m in every if any(o.startswith(m + ".") for o in every)} | {"__init__"}
+    graph = {m: d - inits for m, d in every.items() if m not in inits}
+
+    def below(module: str) -> set[str]:
+        deps = set(graph[module])
+        for d in graph[module]:
+            deps |= below(d)
+        return deps
+
+    # A top-level module that uses only top-level modules is the foundation; another
+    # (batch, the command line) is a layer of its own.
+    top = {m for m in graph if "." not in m}
+    found = {m for m in top if below(m) <= top}
+
+    def _layer(module: str) -> str:
+        return FOUNDATION if module in found else module.split(".")[0]
+
+    packages = {_layer(m) for m in graph}
+    arrows = {p: set() for p in packages}
+    for module, deps in graph.items():
+        arrows[_layer(module)].update(_layer(d) for d in deps if _layer(d) != _layer(module))
+    floor: dict[str, int] = {}
+
+    def height(p: str, seen: tuple = ()) -> int:
+        if p in seen:
+            raise ValueError(f"import cycle between the packages {' -> '.join([*seen, p])}")
+        if p not in floor:
+            floor[p] = 1 + max((height(q, (*seen, p)) for q in arrows[p]), default=-1)
+        return floor[p]
+
+    order = sorted(packages, key=lambda p: (-height(p), p))
+
+    def label(p: str) -> str:
+        return p if p == FOUNDATION else p + ("/" if (SRC / p).is_dir() else ".py")
+
+    def wrapped(text: str, indent: int) -> list[str]:
+        out = []
+        while len(text) > 96:
+            cut = text.rindex(", ", 0, 96) + 1
+            out.append(text[:cut])
+            text = " " * indent + text[cut + 1 :]
+        return [*out, text]
+
+    lines = ["layer          floor  imports"]
+    for p in order:
+        below = ", ".join(label(q) for q in sorted(arrows[p], key=lambda q: (-floor[q], q)))
+        lines += wrapped(f"{label(p):<14} {floor[p]:>5}  {below or '-'}", 22)
+    for p in order:
+        members = sorted(m for m in graph if _layer(m) == p)
+        lines.append("")
+        if members != [p]:
+            lines.append(label(p) + (" (top-level modules)" if p == FOUNDATION else ""))
+        for module in members:
+            name = module.split(".", 1)[-1] + ".py"
+            lines += wrapped(f"  {name:<15} -> {', '.join(sorted(graph[module])) or '-'}", 21)
+    return "\n".join(lines)
+
+
 def _block_end(lines: list[str], start: int) -> int:
     """Index of the closing fence of the block that opens at ``start``."""
     for j in range(start + 1, len(lines)):
@@ -103,6 +205,12 @@ def render(text: str) -> str:
             end = _block_end(lines, i)
             body = "\n".join(_run_cli(c) for c in commands)
             out += [lines[i], *body.split("\n"), lines[end]]
+            i = end + 1
+            continue
+        if lines[i].strip() == "<!-- modules -->":
+            out.append(lines[i])
+            end = _block_end(lines, i + 1)
+            out += [lines[i + 1], *module_map().split("\n"), lines[end]]
             i = end + 1
             continue
         if lines[i].strip() == "<!-- python -->":
@@ -149,8 +257,10 @@ def documents() -> list[Path]:
     return sorted(
         p
         for p in [*DOCS.glob("*.md"), ROOT / "README.md"]
-        if "<!-- malinv:" in p.read_text(encoding="utf-8")
-        or "<!-- python -->" in p.read_text(encoding="utf-8")
+        if any(
+            mark in p.read_text(encoding="utf-8")
+            for mark in ("<!-- malinv:", "<!-- python -->", "<!-- modules -->")
+        )
     )
 
 
