@@ -117,7 +117,7 @@ def test_unknown_figure(tmp_path):
 
 
 def test_nutation_at_one_second(nutation):
-    """REPORT-NOTES: theta(1.0 s) at 1 and 5 mrad, no spin."""
+    """docs/errata.md, 1: theta(1.0 s) at 1 and 5 mrad, no spin."""
     units, curves = nutation
     assert curves.t[0] == 0.0 and curves.t[-1] == pytest.approx(1.0)
     assert np.diff(curves.t).max() <= 1e-3 + 1e-12
@@ -157,7 +157,7 @@ def test_report_units_are_a_twelfth_at_onset():
 
 @pytest.mark.parametrize("units", ["report", "consistent"])
 def test_spiral_loops_and_drift(units, catalogue):
-    """REPORT-NOTES: about 4, 8-9 and 13 loops at 5, 10 and 15 rps; the drift turns
+    """docs/errata.md: about 4, 8-9 and 13 loops at 5, 10 and 15 rps; the drift turns
     counterclockwise as spin rises. Computed from the data the figures draw."""
     bounds = {5.0: (4.0, 5.0), 10.0: (8.0, 9.5), 15.0: (13.0, 14.0)}
     bearings = []

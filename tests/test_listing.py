@@ -63,7 +63,7 @@ def test_table_is_frozen(printed):
 
 
 def test_theta_at_one_second_with_printed_and_eq57_coefficients(printed, corrected):
-    # REPORT-NOTES: 0.2297 rad with the listing's 1.7051, 0.1734 rad with eq. 57's .7051.
+    # docs/errata.md, 2: 0.2297 rad with the listing's 1.7051, 0.1734 rad with eq. 57's .7051.
     assert printed.theta[-1] == pytest.approx(0.22968, abs=1e-4)
     assert corrected.theta[-1] == pytest.approx(0.17337, abs=1e-4)
 
@@ -117,7 +117,7 @@ def test_psi_double_dot_skipped_while_sin_theta_is_zero_then_psi_dot_explodes():
     steps = list(islice(listing_steps(ALPHA, 10.0), 20))
     # theta is exactly 0 at the start of steps 1-3: A3 is skipped there.
     assert all(s.psi_ddot == 0.0 and s.psi_dot == 0.0 for s in steps[:3])
-    # REPORT-NOTES: psi-dot 1.7e3, -5.6e3, 9.5e3 rad/s (steps from T1 = 0.3, 0.4, 0.5 ms).
+    # docs/errata.md, 11: psi-dot 1.7e3, -5.6e3, 9.5e3 rad/s (steps from T1 = 0.3, 0.4, 0.5 ms).
     psi_dot = [s.psi_dot for s in steps[3:6]]
     np.testing.assert_allclose(psi_dot, [1.697e3, -5.551e3, 9.475e3], rtol=1e-3)
     assert abs(steps[15].theta) > math.pi

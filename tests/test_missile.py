@@ -49,7 +49,7 @@ def test_report_typical_matches_the_report_equations(typical):
 
 
 def test_slug_in2_unit_gives_exactly_twelve():
-    """1 in-lbf / 1 slug-in^2 = 12 rad/s^2 with exact factors (REPORT-NOTES)."""
+    """1 in-lbf / 1 slug-in^2 = 12 rad/s^2 with exact factors (docs/errata.md, 1)."""
     torque, _ = parse_unit("lbf*in")
     inertia, _ = parse_unit("slug*in^2")
     assert torque / inertia == pytest.approx(12.0, rel=1e-15)
