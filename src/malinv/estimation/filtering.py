@@ -92,7 +92,8 @@ class FilterOptions:
         :class:`malinv.estimation.ukf.Tuning`: sigma-point spread and process-noise floor.
     implementation
         ``"compiled"`` (the driver's loop) or ``"filterpy"`` (stock filterpy, one
-        model call per sigma point: the reference, about 500 times slower).
+        model call per sigma point: the reference, 170-180 times slower on the
+        bundled logs, ``benchmarks/bench_filter.py``).
     control
         The integrator's step control (``FILTER_CONTROL``: coarser than the fit's, and
         still a millionth of the camera noise).

@@ -35,7 +35,10 @@ class Solution:
     residual, jacobian
         Residuals and their Jacobian at ``x`` (unscaled by the loss).
     status
-        1 gradient, 2 cost change, 3 step size small enough; 0 out of iterations.
+        1: the scaled gradient fell below ``gtol`` times the residual norm, or every
+        parameter is held at a bound; 2: the last step lowered the cost by less than
+        ``ftol`` relative; 3: the last step was smaller than ``xtol`` relative, or no
+        step lowers the cost any further; 0: the iteration limit was reached.
     message
         The reason it stopped.
     n_residual, n_jacobian
@@ -53,6 +56,8 @@ class Solution:
 
     @property
     def converged(self) -> bool:
+        """Whether the solver stopped on a criterion (``status > 0``), not at its
+        iteration limit."""
         return self.status > 0
 
 

@@ -173,8 +173,12 @@ class FitResult:
     n_samples, n_dropouts
         Samples used, and rows skipped as dropouts.
     converged
-        Whether the solver met its tolerances, or a Gauss-Newton step would lower
-        the residual sum of squares by less than 1e-4 sigma^2.
+        The fit: whether its Levenberg-Marquardt stopped on a criterion rather than
+        at its iteration limit (:attr:`malinv.estimation.lsq.Solution.converged`:
+        the scaled gradient vanished or every free parameter is held at a bound, the
+        last step changed the cost or the parameters by less than ``ftol``/``xtol``
+        relative, or no step lowers the cost). Not a test of the global optimum nor
+        of the goodness of fit. The filter: always True (it ran to the end).
     missile, loss, units
         Missile name, loss function and model arithmetic.
     rms_residual
