@@ -240,7 +240,9 @@ def build_parser() -> argparse.ArgumentParser:
     flt.add_argument("--history", help="write the estimate after each sample here (CSV)")
     flt.add_argument("--json", action="store_true", help="print the result as JSON")
     flt.add_argument("-o", "--output", help="write the JSON result here")
-    flt.add_argument("--plot", help="write a figure of the estimates and innovations (PNG)")
+    flt.add_argument(
+        "--plot", help="write a figure of the filter's result: track, estimates, innovations (PNG)"
+    )
     flt.add_argument(
         "--follow",
         action="store_true",
