@@ -61,4 +61,5 @@ def test_the_layers_import_one_way():
     assert fit not in _below(graph, flt) and flt not in _below(graph, fit)
     for module in ("presentation.reports", "presentation.plots"):
         assert not any(d.startswith(("estimation", "planning", "batch")) for d in graph[module])
-    assert "cli" not in set().union(*graph.values())  # nothing imports the command line
+    importers = {m for m, deps in graph.items() if "cli" in deps}
+    assert importers == {"_entry"}  # the command line is imported by the script's start alone
