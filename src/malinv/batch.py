@@ -54,7 +54,7 @@ from .parameters import PARAMETERS
 
 ESTIMATORS = ("fit", "filter")
 HEAD = ("track", "status", "error")
-TAIL = ("noise_sigma", "converged", "detected", "seconds", "warnings", "key")
+TAIL = ("noise_sigma", "converged", "detected", "seconds", "warnings", "measurement", "key")
 HAC = tuple(f"{name}_stderr_hac" for name in PARAMETERS)  # Newey-West, after the contract's
 COLUMNS = HEAD + tuple(c for name in PARAMETERS for c in (name, f"{name}_stderr")) + TAIL + HAC
 IN_FLIGHT_PER_WORKER = 4
@@ -191,6 +191,7 @@ def row_of(label: str, result, key: str = "") -> dict[str, str]:
         "detected": "" if det is None else ("true" if det.detected else "false"),
         "seconds": f"{result.seconds:.4f}",
         "warnings": " | ".join(result.warnings),
+        "measurement": "true" if result.measurement else "false",
         "key": key,
     })  # fmt: skip
     return row
@@ -354,7 +355,7 @@ class BatchResult:
             for name, text in row.items():
                 if text == "":
                     rec[name] = None
-                elif name in ("converged", "detected"):
+                elif name in ("converged", "detected", "measurement"):
                     rec[name] = text == "true"
                 elif name in ("track", "status", "error", "warnings", "key"):
                     rec[name] = text

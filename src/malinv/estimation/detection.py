@@ -278,3 +278,99 @@ def detect(
 def no_information(method: str) -> Detection:
     """The verdict for a track that holds no information on alpha."""
     return Detection(False, 1.0, None, method, 0.0, None, 0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class SpinCandidate:
+    """A spin that fits within the detection's calibrated threshold (CONVENTIONS
+    ``spin_candidates``): its spin (rev/s), alpha there (rad), and how much worse it
+    fits than the best, in chi-square (``2 ln`` of the likelihood ratio)."""
+
+    spin: float
+    alpha: float
+    delta_chi2: float
+
+    def to_dict(self) -> dict:
+        return {"spin": self.spin, "alpha": self.alpha, "delta_chi2": self.delta_chi2}
+
+
+@dataclass(frozen=True)
+class ConfidenceSet:
+    """The profile-likelihood 95% confidence set over a scan grid.
+
+    Every grid point (spin, ignition) whose likelihood ratio is within ``threshold``
+    of the best belongs to it, and so does every alpha there within the same
+    threshold: ``threshold`` is the detection's calibrated critical value (the 95%
+    quantile of the null field's maximum over the search), so the set covers the true
+    point when the signal is weak (where the look-elsewhere maximum rules) as when it
+    is strong (where the local chi-square does, well inside the threshold).
+
+    Attributes
+    ----------
+    candidates
+        One :class:`SpinCandidate` per connected stretch of spins in the set, best first.
+    alpha
+        (low, high) of alpha over the set, rad.
+    spin
+        (low, high) of the spins in the set (half a grid step either side), rev/s.
+    threshold
+        The chi-square threshold used.
+    """
+
+    candidates: tuple[SpinCandidate, ...]
+    alpha: tuple[float, float]
+    spin: tuple[float, float]
+    threshold: float
+
+    @property
+    def ambiguous(self) -> bool:
+        """Whether spins of more than one basin fit within the threshold."""
+        return len(self.candidates) > 1
+
+
+def confidence_set(
+    q: np.ndarray, norm: np.ndarray, scale: float, spins: np.ndarray, k: int, threshold: float
+) -> ConfidenceSet:
+    """The profile-likelihood confidence set (:class:`ConfidenceSet`) of a scan grid.
+
+    ``q`` (m, n) are the normalised projections (noise sigmas; complex for k = 2, the
+    real part along the fixed phase for k = 1) at m spins and n ignition times,
+    ``norm`` the template norms over ``scale`` (the template's alpha per noise sigma),
+    ``spins`` (m,) rev/s. At a grid point the likelihood ratio is ``|q|^2`` (or
+    ``q^2``); an alpha there is in the set when ``(|q| - alpha / se)^2`` (``se = scale
+    / norm``) keeps it within ``threshold`` of the grid's best.
+    """
+    q = np.asarray(q)
+    amplitude = np.abs(q) if k == 2 else np.real(q)
+    stat = amplitude**2
+    best = float(np.max(stat))
+    delta = best - stat
+    inside = delta <= threshold
+    se = scale / np.maximum(np.asarray(norm, float), 1e-300)
+    half = np.sqrt(np.clip(threshold - delta, 0.0, None))
+    lo = np.where(inside, se * (amplitude - half), np.inf)
+    hi = np.where(inside, se * (amplitude + half), -np.inf)
+    alpha = (max(float(np.min(lo)), 0.0) if k == 2 else float(np.min(lo)), float(np.max(hi)))
+    profile = stat.max(axis=1)
+    per_spin = inside.any(axis=1)
+    step = float(np.min(np.diff(spins))) if len(spins) > 1 else 0.0
+    candidates = []
+    i = 0
+    while i < len(spins):
+        if not per_spin[i]:
+            i += 1
+            continue
+        j = i
+        while j + 1 < len(spins) and per_spin[j + 1]:
+            j += 1
+        top = i + int(np.argmax(profile[i : j + 1]))
+        ign = int(np.argmax(stat[top]))
+        candidates.append(
+            SpinCandidate(float(spins[top]), float(amplitude[top, ign] * se[top, ign]),
+                          float(best - profile[top]))
+        )  # fmt: skip
+        i = j + 1
+    candidates.sort(key=lambda c: c.delta_chi2)
+    chosen = spins[per_spin]
+    span = (float(chosen.min()) - step / 2, float(chosen.max()) + step / 2)
+    return ConfidenceSet(tuple(candidates), alpha, span, float(threshold))

@@ -500,7 +500,12 @@ def filter(
     free_names = list(problem.free)
     order = [names.index(n) for n in free_names]
     cov = cov[np.ix_(order, order)]
-    x_free = problem.vector(values)
+    # The estimate stays inside the model's bounds (a short log can send the filter's
+    # unconstrained state far beyond them); one held on a bound is said.
+    raw = problem.vector(values)
+    x_free = np.clip(raw, prep.search.lower, prep.search.upper)
+    held = [n for n, a, b in zip(free_names, raw, x_free, strict=True) if a != b]
+    values = problem.full(x_free)
     residual, jac = problem.residual_and_jacobian(x_free)
     scale = max(float(np.max(np.abs(problem.data))), float(np.max(np.abs(residual))), 1e-9)
     unc = analyse(free_names, jac, residual, problem.n, "linear", prep.f_scale, False, scale)
@@ -509,6 +514,8 @@ def filter(
     band = nis_band(int(np.sum(~np.isnan(p_final.nis))))
     mean = float(np.nanmean(p_final.nis))
     message = f"{len(summaries)} pass{'es' if len(summaries) > 1 else ''}, mean NIS {mean:.3f}"
+    if held:
+        message += f"; {', '.join(held)} held on the bounds of the search"
     outcome = Outcome(
         values, unc, residual, jac, fit_ok, True, message, "ukf", n_passes, n_steps, "linear",
         False,

@@ -28,22 +28,16 @@ import numpy as np
 from ..dynamics.integrator import StepControl
 from ..dynamics.missile import Missile, load_missile
 from ..dynamics.simulation import Setup
-from ..errors import ComputationError, InputError
+from ..errors import InputError
 from ..io.track import Track
 from ..parameters import MAX_SPIN_REV_S, canonical
 from . import lsq
 from .pipeline import Outcome, finish, prepare
 from .problem import TrackProblem, resolve_parameters
 from .result import FitResult
-from .scan import Candidate
-from .search import STAGES, Search
 from .uncertainty import analyse, noise_from_differences
 
 LOSSES = lsq.LOSSES
-N_LOCAL = 3
-COARSE_CONTROL = StepControl(h_max_s=0.02, max_turn_rad=0.6)  # about 1e-7 of the track
-COARSE_TOLERANCES = {"xtol": 1e-6, "ftol": 1e-7, "max_iterations": 40}
-LOCAL_COST_FACTOR = 2.0
 
 
 @dataclass
@@ -63,48 +57,6 @@ class FitOptions:
     hac: bool = True
     control: StepControl | None = None
     exhaustive: bool = False
-
-
-class _LocalFits:
-    """The fit's local solves from a search's candidates; keeps the best solution."""
-
-    def __init__(self, search: Search, loss: str, f_scale: float) -> None:
-        self.problem = search.problem
-        self.lower, self.upper = search.lower, search.upper
-        self.loss, self.f_scale = loss, f_scale
-        self.coarse = TrackProblem.sharing(self.problem, COARSE_CONTROL)
-        self.solution: lsq.Solution | None = None
-        self.n_starts = 0
-
-    def _solve(self, problem: TrackProblem, x0: np.ndarray, **tolerances) -> lsq.Solution | None:
-        try:
-            return lsq.solve(
-                problem.residual, problem.residual_and_jacobian, x0, self.lower, self.upper,
-                self.loss, self.f_scale, **tolerances,
-            )  # fmt: skip
-        except FloatingPointError:
-            return None
-
-    def run(self, candidates: list[Candidate]) -> None:
-        """Levenberg-Marquardt on the full track from the best candidates: each at the
-        scan's accuracy, then the best of them polished at the full accuracy."""
-        if not candidates:
-            return
-        best = candidates[0].cost
-        chosen = [c for c in candidates if c.cost <= LOCAL_COST_FACTOR * best + 1e-300]
-        rough = []
-        for cand in chosen[:N_LOCAL]:
-            self.n_starts += 1
-            sol = self._solve(self.coarse, self.problem.vector(cand.values), **COARSE_TOLERANCES)
-            if sol is not None:
-                rough.append(sol)
-        if not rough:
-            return
-        start = min(rough, key=lambda sol: sol.cost).x.copy()
-        del rough, sol  # a solution holds the residuals and the Jacobian: free them
-        sol = self._solve(self.problem, start)
-        if sol is not None and (self.solution is None or sol.cost < self.solution.cost):
-            self.solution = sol
 
 
 def local_fit(
@@ -210,18 +162,7 @@ def fit(
         opts.control,
     )  # fmt: skip
     problem, s = prep.problem, prep.search
-    fits = _LocalFits(s, loss, prep.f_scale)
-    # The stages in turn until a fit can be trusted (the last is always taken).
-    for stage in STAGES[-1:] if opts.exhaustive else STAGES:
-        fits.run(s.candidates(stage))
-        sol = fits.solution
-        if sol is None:
-            continue
-        fit_ok = s.verdict(sol.residual, sol.x)
-        if s.field is not None or s.trusted(sol.residual, fit_ok):
-            break
-    if fits.solution is None:
-        raise ComputationError("no starting point gave a finite model track")
+    sol, fit_ok, n_starts = s.solve(loss, prep.f_scale, opts.exhaustive)
     values_hat = canonical(problem.full(sol.x), "phase" in problem.free)
     residual, jac = sol.residual, sol.jacobian
     if values_hat["alpha"] != problem.full(sol.x)["alpha"]:
@@ -231,6 +172,6 @@ def fit(
     unc = analyse(problem.free, jac, residual, problem.n, loss, prep.f_scale, opts.hac, scale)
     outcome = Outcome(
         values_hat, unc, residual, jac, fit_ok, sol.converged, sol.message, "least_squares",
-        fits.n_starts, problem.n_residual + problem.n_jacobian, loss, opts.hac,
+        n_starts, problem.n_residual + problem.n_jacobian, loss, opts.hac,
     )  # fmt: skip
     return finish(prep, outcome, started)

@@ -20,16 +20,15 @@ import numpy as np
 from ..dynamics.integrator import StepControl
 from ..dynamics.missile import Missile, load_missile
 from ..dynamics.simulation import Setup
-from ..errors import InputError
+from ..errors import ComputationError, InputError
 from ..io.track import Track, read_track
 from ..parameters import MAX_ALPHA_RAD, THRUST_ONLY
 from . import detection as det
-from . import logs
-from .goodness import Goodness
+from . import goodness, logs, outliers
 from .problem import TrackProblem, check_clock, check_spin_range, resolve_parameters
 from .result import FitResult, Solve, build_result
 from .search import Search
-from .uncertainty import Uncertainty, noise_from_differences
+from .uncertainty import Uncertainty, information_inverse, noise_from_differences
 
 
 @dataclass
@@ -56,6 +55,8 @@ class Prepared:
     doubts
         What in the log makes any estimate from it not a measurement (a tachometer
         in the wrong unit).
+    notes
+        What was done to the track before the estimate (gross outliers left out).
     """
 
     track: Track
@@ -70,6 +71,7 @@ class Prepared:
     sigma_d: float
     thrust: str = "auto"
     doubts: tuple[str, ...] = ()
+    notes: tuple[str, ...] = ()
 
 
 def prepare(
@@ -88,6 +90,7 @@ def prepare(
     and parameters, and set up the residuals and the search (arguments as for
     :func:`malinv.fit`)."""
     tr = track if isinstance(track, Track) else read_track(track)
+    tr, notes = _without_outliers(tr)
     m = load_missile(logs.log_missile(tr, missile))
     free_names, values = resolve_parameters(tr, free, fixed)
     trigger = logs.log_ignition(tr)
@@ -128,8 +131,9 @@ def prepare(
     f_scale = 2.0 * max(sigma_d, 1e-12)
     s = Search(problem, m, sigma_d, spins, stated_noise, tr.length_factor, tr.length_unit)
     return Prepared(
-        tr, m, nominal, curve, problem, s, f_scale, stated_noise, units, sigma_d, thrust, doubts
-    )
+        tr, m, nominal, curve, problem, s, f_scale, stated_noise, units, sigma_d, thrust, doubts,
+        notes,
+    )  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -161,7 +165,7 @@ class Outcome:
     uncertainty: Uncertainty
     residual: np.ndarray
     jacobian: np.ndarray
-    goodness: Goodness
+    goodness: goodness.Goodness
     converged: bool
     message: str
     estimator: str
@@ -206,7 +210,14 @@ def finish(prep: Prepared, outcome: Outcome, started: float) -> FitResult:
     no_alpha_info = "alpha" in unc.no_effect
     rss0, p0 = problem.null_rss()
     sigma0 = math.sqrt(rss0 / max(2 * problem.n - p0, 1))
-    detection = _detection(s, statistic, no_alpha_info, sigma0)
+    detection, confidence = _detection(s, statistic, no_alpha_info, sigma0)
+    fit_ok = o.goodness
+    if detection is not None and not detection.detected and fit_ok.on_bound:
+        # With nothing detected alpha is an upper limit and the thrust-only parameters
+        # are not determined: one on a bound of its search is no sign that the model
+        # fails.
+        fit_ok = s.verdict(residual, problem.vector(values_hat), ("alpha", *THRUST_ONLY))
+    advice = () if fit_ok.ok else _advice(prep, residual, values_hat)
     not_determined = set(unc.no_effect)
     for group in unc.confounded:
         not_determined.update(group)
@@ -226,15 +237,117 @@ def finish(prep: Prepared, outcome: Outcome, started: float) -> FitResult:
         n_starts=o.n_starts,
         not_determined=frozenset(not_determined),
         detection=detection,
-        goodness=o.goodness,
+        goodness=fit_ok,
         estimator=o.estimator,
         seconds=time.perf_counter() - started,
         thrust=thrust_info,
         doubts=prep.doubts,
+        confidence=confidence,
+        notes=prep.notes,
+        advice=advice,
     )
     return build_result(
         solve, prep.track, prep.missile, o.loss, prep.units, o.hac, prep.stated_noise
     )
+
+
+MAX_NAMED_OUTLIERS = 5
+ADVICE_SIGMAS = 5.0
+ADVICE_STAGES = (0, 1)  # an offset or a delay of a clear signal shows on the fast path
+
+
+def _advice(prep: Prepared, residual: np.ndarray, values: dict[str, float]) -> tuple[str, ...]:
+    """What mends a fit that fails: the track's origin offset from the pivot, an
+    ignition elsewhere on the track's clock, or both. They are tried by one search
+    with both free as well (its fast stages: a signal clear enough to fail the
+    goodness of fit shows there); when its estimate describes the track (its goodness
+    of fit passes), each that moved significantly (more than ``ADVICE_SIGMAS`` standard
+    errors from its assumed value) is named, with its value and the option that gives
+    it. Empty when the search does not mend the fit: then suspect the missile or the
+    units."""
+    problem, tr = prep.problem, prep.track
+    n = problem.n
+    extra = {}
+    if "offset_x" not in problem.free and "offset_y" not in problem.free:
+        extra["offset"] = ("offset_x", "offset_y")
+    if "ignition_time" not in problem.free and prep.curve is None:
+        extra["ignition_time"] = ("ignition_time",)
+    if not extra:
+        return ()
+    free = [*problem.free, *(name for group in extra.values() for name in group)]
+    local = TrackProblem(problem.setup, problem.t, problem.data[:n], problem.data[n:],
+                         free, dict(problem.values), problem.control)  # fmt: skip
+    search = Search(local, prep.missile, prep.sigma_d, prep.search.spin_range,
+                    prep.stated_noise, tr.length_factor, tr.length_unit)  # fmt: skip
+    try:
+        sol, verdict, _ = search.solve("linear", prep.f_scale, stages=ADVICE_STAGES)
+    except ComputationError:
+        return ()
+    if not verdict.ok:
+        return ()
+    fitted = local.full(sol.x)
+    sigma2 = float(sol.residual @ sol.residual) / max(2 * n - len(free), 1)
+    sd = np.sqrt(np.clip(np.diag(information_inverse(sol.jacobian)) * sigma2, 0.0, None))
+    moved = [
+        option
+        for option, group in extra.items()
+        if any(
+            abs(fitted[name] - problem.values[name]) > ADVICE_SIGMAS * sd[free.index(name)]
+            for name in group
+        )
+    ]
+    return tuple(_mended(option, fitted, tr) for option in moved or extra)
+
+
+def _mended(option: str, fitted: dict[str, float], track: Track) -> str:
+    if option == "offset":
+        f = track.length_factor
+        return (
+            f"with the track's origin offset ({fitted['offset_x'] / f:.3g}, "
+            f"{fitted['offset_y'] / f:.3g}) {track.length_unit} from the pivot the model "
+            "describes it (--free offset)"
+        )
+    return (
+        f"with the ignition at {fitted['ignition_time']:.4g} s on the track's clock the model "
+        "describes it (--free ignition_time)"
+    )
+
+
+def _without_outliers(track: Track) -> tuple[Track, tuple[str, ...]]:
+    """The track without its gross outliers (:mod:`malinv.estimation.outliers`), and
+    a note naming them (they count as dropouts)."""
+    bad = outliers.gross_outliers(track.t, track.x, track.y)
+    if bad.size == 0:
+        return track, ()
+    unit, factor = track.length_unit, track.length_factor
+    named = []
+    for i in bad[:MAX_NAMED_OUTLIERS]:
+        where = f"line {int(track.lines[i])}" if len(track.lines) else f"sample {int(i) + 1}"
+        sigmas = outliers.deviation_sigmas(track.t, track.x, track.y, int(i))
+        named.append(
+            f"{where} (t = {track.t[i]:.6g} s, x, y = {track.x[i] / factor:.6g}, "
+            f"{track.y[i] / factor:.6g} {unit}: {sigmas:.3g} typical deviations off its "
+            "neighbours)"
+        )
+    more = f" and {bad.size - MAX_NAMED_OUTLIERS} more" if bad.size > MAX_NAMED_OUTLIERS else ""
+    note = (
+        f"{bad.size} gross outlier{'s' if bad.size > 1 else ''} left out, as a tracker reports "
+        f"when it loses the marker: {'; '.join(named)}{more}."
+    )
+    keep = np.ones(len(track.t), dtype=bool)
+    keep[bad] = False
+    lines = track.lines[bad] if len(track.lines) else ()
+    cleaned = replace(
+        track,
+        t=track.t[keep],
+        x=track.x[keep],
+        y=track.y[keep],
+        n_dropouts=track.n_dropouts + int(bad.size),
+        dropout_lines=tuple(sorted((*track.dropout_lines, *(int(v) for v in lines)))),
+        columns={k: (v[keep], u) for k, (v, u) in track.columns.items()},
+        lines=track.lines[keep] if len(track.lines) else track.lines,
+    )
+    return cleaned, (note,)
 
 
 def _likelihood_ratio(problem: TrackProblem, residual: np.ndarray) -> float:
@@ -246,29 +359,42 @@ def _likelihood_ratio(problem: TrackProblem, residual: np.ndarray) -> float:
     return max(2 * problem.n * math.log(max(rss0, 1e-300) / rss1), 0.0)
 
 
+STRONG_P = 1e-8  # a detection this certain on the bounded metric needs no null field
+
+
 def _detection(
     s: Search, statistic: float, no_alpha_info: bool, sigma0: float
-) -> det.Detection | None:
+) -> tuple[det.Detection | None, det.ConfidenceSet | None]:
+    """The calibrated detection, from the stage-2 scan's null field (made here if the
+    estimator did not need it, unless the signal is overwhelming), and, for a detected
+    malalignment with the spin searched, the profile-likelihood confidence set over
+    the spins (:func:`malinv.estimation.detection.confidence_set`)."""
     problem = s.problem
     if "alpha" not in problem.free:
-        return None
+        return None, None
     if no_alpha_info:
         return det.no_information("the track holds no information on alpha (no thrust moment "
-                                  "acts during it)")  # fmt: skip
+                                  "acts during it)"), None  # fmt: skip
     k = 2 if "phase" in problem.free else 1
-    ranges = []
-    if "spin" in problem.free:
-        ranges.append(f"spin {s.spin_range[0]:g} to {s.spin_range[1]:g} rev/s")
-    if s.ignition_free:
-        times = s.field_scanner.ignition_times if s.field is not None else s.ignitions
-        ranges.append(f"ignition {times[0]:.4g} to {times[-1]:.4g} s")
-    where = ", ".join(ranges) if ranges else "known spin and ignition"
+
+    def where() -> str:
+        ranges = []
+        if "spin" in problem.free:
+            ranges.append(f"spin {s.spin_range[0]:g} to {s.spin_range[1]:g} rev/s")
+        if s.ignition_free:
+            lo, hi = s.ignition_window()
+            ranges.append(f"ignition {lo:.4g} to {hi:.4g} s")
+        return ", ".join(ranges) if ranges else "known spin and ignition"
+
     if s.field is None:
         # Strong signal: bound the search's metric by 2 pi (track duration) per rev/s.
         span = s.spin_range[1] - s.spin_range[0] if "spin" in problem.free else 0.0
         length = span * 2.0 * math.pi * float(np.ptp(problem.t))
-        method = f"likelihood ratio, chi-square({k}) field over {where} (metric bounded)"
-        return det.detect(statistic, k, length, 0.0, None, method)
+        method = f"likelihood ratio, chi-square({k}) field over {where()} (metric bounded)"
+        quick = det.detect(statistic, k, length, 0.0, None, method)
+        if quick.detected and quick.p_value < STRONG_P:
+            return quick, None
+        s.ensure_field()
     f = s.field
     q = f.projection / max(sigma0, 1e-300)
     scale = sigma0 * s.field_scanner.base_alpha
@@ -280,16 +406,20 @@ def _detection(
     grid_statistic = float(np.max(np.abs(q) ** 2 if k == 2 else q.real**2))
     if f.basis is not None:
         method = (
-            f"likelihood ratio, maximum over {where}; null distribution by Monte Carlo "
+            f"likelihood ratio, maximum over {where()}; null distribution by Monte Carlo "
             f"over the scan's templates (rank {f.basis.shape[1]})"
         )
-        return det.calibrated(grid_statistic, k, f.basis, upper, method)
-    length, area = det.metric_extent(f.overlap_spin, f.overlap_ignition, f.overlap_diagonal)
-    method = f"likelihood ratio, chi-square({k}) field over {where} (Euler characteristic)"
-    found = det.detect(grid_statistic, k, length, area, None, method)
-    if found.detected:
-        return found
-    return det.detect(grid_statistic, k, length, area, upper(), method)
+        found = det.calibrated(grid_statistic, k, f.basis, upper, method)
+    else:
+        length, area = det.metric_extent(f.overlap_spin, f.overlap_ignition, f.overlap_diagonal)
+        method = f"likelihood ratio, chi-square({k}) field over {where()} (Euler characteristic)"
+        found = det.detect(grid_statistic, k, length, area, None, method)
+        if not found.detected:
+            found = det.detect(grid_statistic, k, length, area, upper(), method)
+    confidence = None
+    if found.detected and "spin" in problem.free and found.threshold is not None:
+        confidence = det.confidence_set(q, f.norm, scale, s.field_spins, k, found.threshold)
+    return found, confidence
 
 
 def _thrust_covariance(

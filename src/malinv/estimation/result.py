@@ -20,7 +20,7 @@ from ..dynamics.missile import Missile
 from ..io.track import Track
 from ..parameters import PARAMETERS, THRUST_ONLY, unit_of, wrap_phase
 from ..presentation.reports import fit_report
-from .detection import Detection
+from .detection import ConfidenceSet, Detection, SpinCandidate
 from .goodness import Goodness
 from .uncertainty import Uncertainty, information_inverse, t_quantile
 
@@ -133,6 +133,14 @@ class Solve:
         with the load-cell curve's ``level``, ``stretch`` and ``onset_s``.
     doubts
         What in the log makes the estimate not a measurement, besides the thrust.
+    confidence
+        The detection's profile-likelihood confidence set over the spins (a detected
+        malalignment with the spin searched), or None.
+    notes
+        What was done to the track before the estimate (each becomes a warning).
+    advice
+        What the residuals of a fit that fails point to (an offset, an ignition
+        elsewhere), each with the option that mends it.
     """
 
     names: tuple[str, ...]
@@ -151,6 +159,9 @@ class Solve:
     seconds: float
     thrust: dict = field(default_factory=lambda: {"source": "nominal"})
     doubts: tuple[str, ...] = ()
+    confidence: ConfidenceSet | None = None
+    notes: tuple[str, ...] = ()
+    advice: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True, repr=False)
@@ -211,6 +222,11 @@ class FitResult:
     doubts
         Reasons, besides the goodness of fit, why the values are not a measurement
         (e.g. a load cell whose level says its unit is wrong); each is also a warning.
+    spin_candidates
+        When the spin is ambiguous (more than one spin fits within the detection's
+        calibrated threshold), each candidate, best first (the estimate's own spin
+        first); empty otherwise. The intervals of alpha, phase and spin then cover
+        them all.
     """
 
     parameters: dict[str, Estimate]
@@ -250,6 +266,7 @@ class FitResult:
     metadata: dict[str, str] = field(default_factory=dict)
     thrust: dict = field(default_factory=lambda: {"source": "nominal"})
     doubts: tuple[str, ...] = ()
+    spin_candidates: tuple[SpinCandidate, ...] = ()
 
     def __repr__(self) -> str:
         parts = []
@@ -298,6 +315,7 @@ class FitResult:
             "goodness_of_fit": None if self.goodness is None else self.goodness.to_dict(),
             "measurement": self.measurement,
             "doubts": list(self.doubts),
+            "spin_candidates": [c.to_dict() for c in self.spin_candidates],
             "estimator": self.estimator,
             "track": self.source,
             "loss": self.loss,
@@ -368,6 +386,7 @@ def build_result(
     cov_hac = None if unc.covariance_hac is None else unc.covariance_hac * np.outer(scales, scales)
     q = t_quantile(unc.dof)
     det = solve.detection
+    ambiguous = solve.confidence is not None and solve.confidence.ambiguous
     estimates: dict[str, Estimate] = {}
     for name in PARAMETERS:
         scale = 1.0 / factor if name.startswith("offset") else 1.0
@@ -389,6 +408,9 @@ def build_result(
         if name == "alpha" and det is not None and not det.detected and det.alpha_upper95:
             ci = (0.0, det.alpha_upper95)
             ci_hac = (0.0, det.alpha_upper95) if ci_hac is not None else None
+        if ambiguous and name in _AMBIGUOUS:
+            ci = _AMBIGUOUS[name](ci, solve.confidence)
+            ci_hac = _AMBIGUOUS[name](ci_hac, solve.confidence) if ci_hac is not None else None
         estimates[name] = Estimate(name, value, unit, True, True, se, ci, se_hac, ci_hac)
 
     determined = [n for n in names if estimates[n].identifiable]
@@ -446,7 +468,31 @@ def build_result(
         metadata=dict(track.metadata),
         thrust=dict(solve.thrust),
         doubts=tuple(_doubts(solve)),
+        spin_candidates=_candidates(solve) if ambiguous else (),
     )
+
+
+def _hull(ci: tuple[float, float], span: tuple[float, float]) -> tuple[float, float]:
+    return (min(ci[0], span[0]), max(ci[1], span[1]))
+
+
+# With the spin ambiguous, the intervals cover every candidate: alpha and spin over the
+# confidence set, the phase (unrelated between spins) the whole circle.
+_AMBIGUOUS = {
+    "alpha": lambda ci, conf: _hull(ci, conf.alpha),
+    "spin": lambda ci, conf: _hull(ci, conf.spin),
+    "phase": lambda ci, conf: (-math.pi, math.pi),
+}
+
+
+def _candidates(solve: Solve) -> tuple[SpinCandidate, ...]:
+    """The confidence set's candidates, the estimate's own basin (the one nearest its
+    spin) given the estimate's values."""
+    cands = list(solve.confidence.candidates)
+    spin, alpha = solve.values["spin"], solve.values["alpha"]
+    mine = min(range(len(cands)), key=lambda i: abs(cands[i].spin - spin))
+    others = [c for i, c in enumerate(cands) if i != mine]
+    return (SpinCandidate(spin, alpha, 0.0), *sorted(others, key=lambda c: c.delta_chi2))
 
 
 def _level_text(th: dict) -> str:
@@ -478,7 +524,12 @@ def _warnings(
         out.append(
             "the model does not describe this track, so the values are not a measurement: "
             + "; ".join(gof.reasons)
-            + ". Check the missile, the units and the track."
+            + (
+                ". The residuals point to the cause: " + ", and ".join(solve.advice) + "."
+                if solve.advice
+                else ". The residuals point to no offset or ignition delay: check the "
+                "missile (its mass properties and thrust curve), the units and the track."
+            )
         )
     if not solve.converged:
         out.append(f"the estimator did not converge ({solve.message}).")
@@ -509,6 +560,19 @@ def _warnings(
             if "spin" in names:
                 text += "; a known spin (--fix spin or --spin-range) gives a tighter limit"
             out.append(text + ".")
+    conf = solve.confidence
+    if conf is not None and conf.ambiguous:
+        listed = ", ".join(
+            f"{c.spin:.4g} rev/s (alpha {c.alpha * 1e3:.3g} mrad, delta chi-square "
+            f"{c.delta_chi2:.3g})"
+            for c in _candidates(solve)
+        )
+        out.append(
+            f"the spin is ambiguous: {len(conf.candidates)} spins fit within the detection's "
+            f"threshold (chi-square {conf.threshold:.3g}): {listed}; the intervals of alpha, "
+            "phase and spin cover them all. A known spin (--fix spin, or the stand's "
+            "--spin-range) resolves it."
+        )
     for name in unc.no_effect:
         if name != "alpha" or det is None:
             out.append(f"{name} has no visible effect on this track; fix it.")
@@ -534,6 +598,7 @@ def _warnings(
             "alpha < 0 with the phase fixed: the malalignment points opposite "
             "to the fixed phase (phase + pi)."
         )
+    out.extend(solve.notes)
     if track.n_dropouts:
         out.append(f"{track.n_dropouts} dropout rows were skipped.")
     return out

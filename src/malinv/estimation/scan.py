@@ -122,11 +122,22 @@ def _free_mode(free: list[str]) -> tuple[bool, bool, bool]:
 
 def _low_rank(rows: np.ndarray, tolerance: float = 1e-10) -> np.ndarray:
     """Coordinates (m, r) of unit vectors ``rows`` in an orthonormal basis of their
-    span, dropping directions that hold less than ``tolerance`` of the energy."""
-    u, s, _ = np.linalg.svd(rows, full_matrices=False)
-    energy = np.cumsum(s**2) / max(float(np.sum(s**2)), 1e-300)
+    span, dropping directions that hold less than ``tolerance`` of the energy.
+
+    With more rows than columns the basis comes from the eigenvectors ``V`` of the
+    small Gram matrix ``rows^H rows`` (coordinates ``rows V``), not from an SVD of the
+    tall matrix: the same span, a rotation of the same coordinates (which the null
+    field's Monte Carlo does not see), at a fraction of the cost."""
+    if rows.shape[0] <= rows.shape[1]:
+        u, s, _ = np.linalg.svd(rows, full_matrices=False)
+        energy = np.cumsum(s**2) / max(float(np.sum(s**2)), 1e-300)
+        r = int(np.searchsorted(energy, 1.0 - tolerance)) + 1
+        return u[:, :r] * s[:r]
+    values, vectors = np.linalg.eigh(np.conj(rows.T) @ rows)
+    values, vectors = np.clip(values[::-1], 0.0, None), vectors[:, ::-1]
+    energy = np.cumsum(values) / max(float(np.sum(values)), 1e-300)
     r = int(np.searchsorted(energy, 1.0 - tolerance)) + 1
-    return u[:, :r] * s[:r]
+    return rows @ vectors[:, :r]
 
 
 def _spectrum(t: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:

@@ -21,14 +21,20 @@ import math
 
 import numpy as np
 
+from ..dynamics.integrator import StepControl
 from ..dynamics.missile import Missile
+from ..errors import ComputationError
 from ..parameters import MAX_SPIN_REV_S
-from . import goodness, scan
+from . import goodness, lsq, scan
 from .problem import TrackProblem
 
 STAGES = (0, 1, 2)
 TRUST_LINE_P = 0.01
 WOBBLE_TRUST = 200.0
+N_LOCAL = 3
+COARSE_CONTROL = StepControl(h_max_s=0.02, max_turn_rad=0.6)  # about 1e-7 of the track
+COARSE_TOLERANCES = {"xtol": 1e-6, "ftol": 1e-7, "max_iterations": 40}
+LOCAL_COST_FACTOR = 2.0
 
 
 class Search:
@@ -57,9 +63,9 @@ class Search:
         Whether the ignition time is free.
     fast_index
         The samples of the fast stages' scans.
-    field, field_scanner
-        The null field of the stage-2 scan and the scanner that made it (None
-        before that scan).
+    field, field_scanner, field_spins
+        The null field of the stage-2 scan, the scanner that made it and its trial
+        spins (rev/s); None before that scan.
     lower, upper
         Bounds of the free parameters.
     """
@@ -94,6 +100,7 @@ class Search:
         self.fast_index = window[scan.subsample(len(window), scan.SCAN_SAMPLES)]
         self.field: scan.Field | None = None
         self.field_scanner: scan.Scanner | None = None
+        self.field_spins: np.ndarray | None = None
         self._fast: scan.Scanner | None = None
         self._centres: list[float] = []
 
@@ -140,19 +147,68 @@ class Search:
         else:
             spins = np.array([p.values["spin"]])
         found = scanner.profile(spins, field=True)
-        self.field, self.field_scanner = found.field, scanner
+        self.field, self.field_scanner, self.field_spins = found.field, scanner, found.spins
         if "spin" in p.free:
             return scanner.basins(found, self.spin_range, count, refine)
         return [found.candidates[int(np.argmin(found.cost))]]
 
-    def verdict(self, residual: np.ndarray, x: np.ndarray) -> goodness.Goodness:
-        """Goodness of fit of the residuals (m) at the free parameters ``x``."""
+    def solve(
+        self,
+        loss: str = "linear",
+        f_scale: float = 1.0,
+        exhaustive: bool = False,
+        stages: tuple[int, ...] = STAGES,
+    ) -> tuple[lsq.Solution, goodness.Goodness, int]:
+        """The global least-squares optimum: local fits from each of ``stages``'
+        candidates in turn until the best can be trusted (the whole range, stage 2, is
+        always taken); ``exhaustive`` goes to the whole range at once. Returns the
+        solution, its goodness of fit and the local fits started.
+
+        Raises
+        ------
+        ComputationError
+            If no start gives a finite model track.
+        """
+        fits = LocalFits(self, loss, f_scale)
+        sol = fit_ok = None
+        for stage in STAGES[-1:] if exhaustive else stages:
+            fits.run(self.candidates(stage))
+            sol = fits.solution
+            if sol is None:
+                continue
+            fit_ok = self.verdict(sol.residual, sol.x)
+            if self.field is not None or self.trusted(sol.residual, fit_ok):
+                break
+        if sol is None:
+            raise ComputationError("no starting point gave a finite model track")
+        return sol, fit_ok, fits.n_starts
+
+    def ensure_field(self) -> None:
+        """Make the stage-2 scan's null field, if no stage has yet (the candidates are
+        not needed: the detection and the confidence set are)."""
+        if self.field is None:
+            self._full_scan(1, refine=False)
+
+    def ignition_window(self) -> tuple[float, float]:
+        """The ignition times the scans actually tried (s): the field's, else the fast
+        scans' (every delay on an ideal stand), else the trial grid."""
+        scanner = self.field_scanner or self._fast
+        times = scanner.ignition_times if scanner is not None else self.ignitions
+        return float(np.min(times)), float(np.max(times))
+
+    def verdict(
+        self, residual: np.ndarray, x: np.ndarray, ignore: tuple[str, ...] = ()
+    ) -> goodness.Goodness:
+        """Goodness of fit of the residuals (m) at the free parameters ``x``; a bound
+        reached by a parameter in ``ignore`` (one the data do not determine) is no
+        failure."""
         p = self.problem
         dof = max(2 * p.n - len(p.free), 1)
         sigma = math.sqrt(float(residual @ residual) / dof)
+        bounds = tuple(n for n in p.on_bound(x, self.lower, self.upper) if n not in ignore)
         return goodness.assess(
-            p.t, residual, p.n, dof, sigma, self.stated_noise,
-            p.on_bound(x, self.lower, self.upper), self.length_m, self.length_unit,
+            p.t, residual, p.n, dof, sigma, self.stated_noise, bounds, self.length_m,
+            self.length_unit,
         )  # fmt: skip
 
     def trusted(self, residual: np.ndarray, verdict: goodness.Goodness) -> bool:
@@ -177,3 +233,45 @@ class Search:
         rss1 = float(residual @ residual)
         snr = (rss0 - rss1) / max(rss1 / max(2 * n - len(p.free), 1), 1e-300)
         return snr * scan.wobble_fraction(p.t[inside], z) >= WOBBLE_TRUST
+
+
+class LocalFits:
+    """Local least-squares fits from a search's candidates; keeps the best solution."""
+
+    def __init__(self, search: Search, loss: str, f_scale: float) -> None:
+        self.problem = search.problem
+        self.lower, self.upper = search.lower, search.upper
+        self.loss, self.f_scale = loss, f_scale
+        self.coarse = TrackProblem.sharing(self.problem, COARSE_CONTROL)
+        self.solution: lsq.Solution | None = None
+        self.n_starts = 0
+
+    def _solve(self, problem: TrackProblem, x0: np.ndarray, **tolerances) -> lsq.Solution | None:
+        try:
+            return lsq.solve(
+                problem.residual, problem.residual_and_jacobian, x0, self.lower, self.upper,
+                self.loss, self.f_scale, **tolerances,
+            )  # fmt: skip
+        except FloatingPointError:
+            return None
+
+    def run(self, candidates: list[scan.Candidate]) -> None:
+        """Levenberg-Marquardt on the full track from the best candidates: each at the
+        scan's accuracy, then the best of them polished at the full accuracy."""
+        if not candidates:
+            return
+        best = candidates[0].cost
+        chosen = [c for c in candidates if c.cost <= LOCAL_COST_FACTOR * best + 1e-300]
+        rough = []
+        for cand in chosen[:N_LOCAL]:
+            self.n_starts += 1
+            sol = self._solve(self.coarse, self.problem.vector(cand.values), **COARSE_TOLERANCES)
+            if sol is not None:
+                rough.append(sol)
+        if not rough:
+            return
+        start = min(rough, key=lambda sol: sol.cost).x.copy()
+        del rough, sol  # a solution holds the residuals and the Jacobian: free them
+        sol = self._solve(self.problem, start)
+        if sol is not None and (self.solution is None or sol.cost < self.solution.cost):
+            self.solution = sol

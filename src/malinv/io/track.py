@@ -95,6 +95,9 @@ class Track:
         ``serial``, and any other key).
     source
         File path, or ``"<memory>"``.
+    lines
+        The file's line number of each sample (empty for a track not read from a
+        file).
     """
 
     t: np.ndarray
@@ -107,6 +110,7 @@ class Track:
     channels: dict[str, Channel] = field(default_factory=dict)
     metadata: dict[str, str] = field(default_factory=dict)
     source: str = "<memory>"
+    lines: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
     def __len__(self) -> int:
         return len(self.t)
@@ -370,6 +374,7 @@ def _parse(stream, source: str) -> Track:
         channels=channels,
         metadata=metadata,
         source=source,
+        lines=numbers[keep].copy(),
     )
 
 

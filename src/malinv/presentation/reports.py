@@ -47,9 +47,14 @@ def verdict(result) -> str:
     if det.threshold is None:
         return "no information on alpha in this track"
     if det.detected:
+        ambiguous = (
+            f"; spin AMBIGUOUS ({len(r.spin_candidates)} candidates, see the warnings)"
+            if r.spin_candidates
+            else ""
+        )
         return (
             f"malalignment DETECTED ({_p(det.p_value)}, likelihood ratio "
-            f"{det.statistic:.4g} > {det.threshold:.3g})"
+            f"{det.statistic:.4g} > {det.threshold:.3g}){ambiguous}"
         )
     limit = (
         "" if det.alpha_upper95 is None else f": alpha < {det.alpha_upper95 * 1e3:.3g} mrad (95%)"
