@@ -115,12 +115,18 @@ def solve(
     r, jac = residual_and_jacobian(x)
     n_res, n_jac = 0, 1
     cost = cost_of(r, loss, f_scale)
-    scale = np.maximum(np.linalg.norm(jac, axis=0), 1e-300)
+    scale = np.linalg.norm(jac, axis=0)
+    scale[~(scale > 0)] = 1.0  # a column with no effect: any scale (its step is zero)
     mu, nu = None, 2.0
     status, message = 0, "the iteration limit was reached"
     for _ in range(max_iterations):
         rs, js = _scaled(r, jac, loss, f_scale)
         gram = js.T @ js
+        if not np.all(np.isfinite(gram)):
+            if n_jac == 1:  # at the start: no solution to give
+                raise FloatingPointError("the normal equations overflow at the start")
+            message = "the normal equations overflowed"
+            break
         scale = np.maximum(scale, np.sqrt(np.clip(np.diag(gram), 0.0, None)))
         g = js.T @ rs
         # Active set: a parameter on a bound whose gradient pushes outward stays.
