@@ -210,3 +210,23 @@ def test_the_json_carries_the_candidates(tmp_path, capsys):
     assert out["spin_candidates"][0]["delta_chi2"] == 0.0
     lo, hi = out["parameters"]["alpha"]["ci95"]
     assert lo <= out["spin_candidates"][1]["alpha"] <= hi
+
+
+@pytest.mark.parametrize("json_flag", [[], ["--json"]], ids=["text", "json"])
+def test_not_a_measurement_is_said_on_stderr_whatever_stdout_carries(json_flag, capsys):
+    assert main(["fit", str(DATA / "track_delayed.csv"), *json_flag]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert err and all(line.startswith("malinv: warning: ") for line in err)
+    assert "so the values are not a measurement" in err[0] and "--free offset" in err[0]
+    assert main(["fit", str(DATA / "track_5rps.csv"), *json_flag]) == 0
+    assert capsys.readouterr().err == ""
+
+
+def test_a_figure_s_title_carries_the_verdict():
+    from malinv.presentation.plots import fit_figure
+
+    good = fit_figure(malinv.fit(DATA / "track_5rps.csv"))
+    bad = fit_figure(malinv.fit(DATA / "track_delayed.csv"))
+    assert "NOT A MEASUREMENT" not in good._suptitle.get_text()
+    assert bad._suptitle.get_text().startswith("malinv fit: track_delayed.csv (NOT A MEASUREMENT:")
+    assert bad._suptitle.get_color() == "darkred"

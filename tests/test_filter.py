@@ -6,6 +6,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import re
 import threading
 import time
 from dataclasses import replace
@@ -21,6 +22,7 @@ from malinv.dynamics.simulation import Setup
 from malinv.errors import ComputationError
 from malinv.estimation import filtering, ukf
 from malinv.io.track import read_track, write_log
+from malinv.presentation.reports import follow_line
 
 DATA = Path(__file__).parents[1] / "data"
 TRUTH = json.loads((DATA / "truth.json").read_text())
@@ -464,6 +466,59 @@ def test_follow_refuses_a_file_that_is_no_track_and_a_bad_timeout(tmp_path, monk
         list(filtering.follow(bad, timeout=25.0))
     with pytest.raises(malinv.InputError, match="timeout"):
         filtering.follow(bad, timeout=0.0)
+
+
+def test_follow_waits_for_the_ignition_of_a_log_that_has_not_reached_it(tmp_path, monkeypatch):
+    data = (DATA / "log_hot_motor.csv").read_text().splitlines(keepends=True)
+    header = next(i for i, line in enumerate(data) if line.startswith("t ["))
+    early = [line for line in data[header + 1 :] if float(line.split(",")[0]) < 0.06]
+    live = tmp_path / "live.csv"
+    live.write_text("".join(data[: header + 1]))
+    pieces = ["".join(early[k : k + 20]).encode() for k in range(0, len(early), 20)]
+    _growing(live, pieces, monkeypatch)
+    updates = list(filtering.follow(live, timeout=25.0))
+    assert all(u.result is None for u in updates)  # the trigger is at 0.05 s
+    assert any(u.waiting.startswith("waiting for the ignition (at 0.05 s") for u in updates)
+
+
+def test_follow_says_when_the_log_shrinks(tmp_path, monkeypatch):
+    data = (DATA / "log_hot_motor.csv").read_bytes()
+    live = tmp_path / "live.csv"
+    live.write_bytes(data)
+    clock = {"now": 0.0, "n": 0}
+
+    def sleep(seconds: float) -> None:
+        clock["now"] += 10.0
+        clock["n"] += 1
+        if clock["n"] == 1:
+            live.write_bytes(data[: len(data) // 2])  # replaced by a shorter file
+
+    monkeypatch.setattr(time, "monotonic", lambda: clock["now"])
+    monkeypatch.setattr(time, "sleep", sleep)
+    updates = list(filtering.follow(live, timeout=25.0))
+    said = [u.waiting for u in updates if u.result is None]
+    assert any(w.startswith(f"the log shrank from {len(data)} to {len(data) // 2} bytes")
+               for w in said)  # fmt: skip
+    finals = [u.result for u in updates if u.result is not None]
+    assert len(finals) == 2 and finals[1].n_samples < finals[0].n_samples
+
+
+def test_a_live_line_gives_the_upper_limit_before_a_detection(tmp_path):
+    log = tmp_path / "early.csv"
+    lines = (DATA / "log_hot_motor.csv").read_text().splitlines()
+    log.write_text("\n".join(lines[:69]) + "\n")  # 14 ms of burn: nothing to see yet
+    line = follow_line(malinv.filter(log))
+    assert re.search(r"alpha < [\d.e+-]+ mrad \(not detected\), phase --, spin --", line)
+
+
+def test_follow_with_a_plot_on_a_half_written_last_line(tmp_path, monkeypatch, capsys):
+    data = (DATA / "log_hot_motor.csv").read_bytes()
+    live, plot = tmp_path / "live.csv", tmp_path / "f.png"
+    live.write_bytes(data[: len(data) - 40])  # the last line cut in the middle
+    _growing(live, [], monkeypatch)
+    code = main(["filter", str(live), "--follow", "--timeout", "25", "--plot", str(plot)])
+    assert code == 0, capsys.readouterr().err
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_filter_on_a_written_log_matches_the_track_object(tmp_path):

@@ -385,7 +385,15 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     text = dumps(result.to_dict())
     _write_outputs(args, inputs, text, figure=lambda: fit_figure(result))
     print(text if args.json else result.report())
+    _say_why_not(result)
     return 0
+
+
+def _say_why_not(result) -> None:
+    """A result that is not a measurement says why on stderr too, one ``malinv:
+    warning:`` line a reason, whatever stdout carries (the report or the JSON)."""
+    for reason in result.not_a_measurement:
+        print(f"malinv: warning: {reason}", file=sys.stderr)
 
 
 def _estimator_arguments(args: argparse.Namespace) -> dict:
@@ -432,6 +440,7 @@ def _cmd_filter(args: argparse.Namespace) -> int:
     _write_outputs(args, inputs, text, figure=lambda: filter_figure(result),
                    history=lambda: format_history(result))  # fmt: skip
     print(text if args.json else result.report())
+    _say_why_not(result)
     return 0
 
 

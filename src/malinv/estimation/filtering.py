@@ -47,7 +47,7 @@ from ..errors import ComputationError, IncompleteTrack, InputError
 from ..io.track import Track, read_track
 from ..parameters import TWO_PI
 from ..presentation.reports import filter_report
-from . import ukf
+from . import logs, ukf
 from .pipeline import Outcome, Prepared, finish, prepare
 from .result import FitResult
 from .search import STAGES
@@ -596,6 +596,12 @@ class Follow:
         while time.monotonic() < deadline:
             size = self.path.stat().st_size if self.path.exists() else -1
             now = time.monotonic()
+            if 0 <= size < last_size:  # truncated or replaced: say so, start over
+                yield FollowUpdate(
+                    None, f"the log shrank from {last_size} to {size} bytes (it was truncated "
+                    "or replaced): following it from its start again",
+                )  # fmt: skip
+                last_size, waiting = -1, ""
             if size != last_size and now - last_run >= max(self.poll, 2 * cost):
                 last_size, last_run = size, now
                 deadline = now + self.timeout
@@ -603,27 +609,58 @@ class Follow:
                 try:
                     track = read_track(self.path, complete_lines=True) if size >= 0 else None
                     if track is not None:
-                        started = time.perf_counter()
-                        result = filter(track, **self.options)
-                        cost = time.perf_counter() - started
+                        why = _before_ignition(track, self.options)
+                        if not why:
+                            started = time.perf_counter()
+                            result = filter(track, **self.options)
+                            cost = time.perf_counter() - started
                 except IncompleteTrack as exc:
                     why = exc.problem
                 except (InputError, ComputationError) as exc:
                     if track is None:
                         raise
                     why = str(exc)  # not enough of the burn yet: wait for more
-                else:
-                    why = ""
                 if result is not None:
                     yield FollowUpdate(result)
                 elif why and why != waiting:
                     yield FollowUpdate(None, why)
-                waiting = why
+                waiting = "" if result is not None else why
             time.sleep(self.poll)
 
     def result(self) -> FilterResult:
         """The filter's result for every complete line of the log as it is now."""
         return filter(read_track(self.path, complete_lines=True), **self.options)
+
+
+FOLLOW_BURN_S = 0.02  # the burn a live estimate waits for after the ignition
+
+
+def _before_ignition(track: Track, options: dict) -> str:
+    """Why a live log cannot be estimated yet: it has not reached the ignition (the
+    fixed one, the log's trigger, the load cell's rise, or the nozzle's first clear
+    motion when the ignition is free) plus ``FOLLOW_BURN_S``; empty when it has."""
+    from . import scan
+    from .uncertainty import noise_from_differences
+
+    fixed = options.get("fixed") or {}
+    ignition = fixed.get("ignition_time", logs.log_ignition(track))
+    thrust = track.channels.get("thrust")
+    if ignition is None and thrust is not None and options.get("thrust") != "nominal":
+        try:
+            ignition = float(thrust.t[logs.burn_window(thrust, track.source)[0]])
+        except InputError:
+            return "waiting for the ignition: the load cell has not risen yet"
+    if ignition is None and "ignition_time" in (options.get("free") or ()):
+        sigma = noise_from_differences(np.stack([track.x, track.y], axis=1))
+        z = track.x + 1j * track.y
+        ignition = scan.motion_onset(track.t, z - z[0], sigma)
+        if ignition is None:
+            return "waiting for the ignition: the nozzle has not moved yet"
+    if ignition is None:
+        ignition = 0.0  # CONVENTIONS: the ignition is at t = 0 unless said otherwise
+    if track.t[-1] < ignition + FOLLOW_BURN_S:
+        return f"waiting for the ignition (at {ignition:.4g} s; the log is at {track.t[-1]:.4g} s)"
+    return ""
 
 
 def follow(

@@ -222,6 +222,9 @@ class FitResult:
     doubts
         Reasons, besides the goodness of fit, why the values are not a measurement
         (e.g. a load cell whose level says its unit is wrong); each is also a warning.
+    not_a_measurement
+        Why the values are not a measurement, in words (empty when they are); each is
+        also the first of the warnings.
     spin_candidates
         When the spin is ambiguous (more than one spin fits within the detection's
         calibrated threshold), each candidate, best first (the estimate's own spin
@@ -267,6 +270,7 @@ class FitResult:
     thrust: dict = field(default_factory=lambda: {"source": "nominal"})
     doubts: tuple[str, ...] = ()
     spin_candidates: tuple[SpinCandidate, ...] = ()
+    not_a_measurement: tuple[str, ...] = ()
 
     def __repr__(self) -> str:
         parts = []
@@ -469,6 +473,7 @@ def build_result(
         thrust=dict(solve.thrust),
         doubts=tuple(_doubts(solve)),
         spin_candidates=_candidates(solve) if ambiguous else (),
+        not_a_measurement=tuple(_why_not(solve)),
     )
 
 
@@ -503,6 +508,29 @@ def _level_text(th: dict) -> str:
     )
 
 
+def _why_not(solve: Solve) -> list[str]:
+    """Why the values are not a measurement, each in words (empty when they are): the
+    model does not describe the track (with what the residuals point to), the estimator
+    did not converge, and the doubts."""
+    out = []
+    gof = solve.goodness
+    if gof is not None and not gof.ok:
+        out.append(
+            "the model does not describe this track, so the values are not a measurement: "
+            + "; ".join(gof.reasons)
+            + (
+                ". The residuals point to the cause: " + ", and ".join(solve.advice) + "."
+                if solve.advice
+                else ". The residuals point to no offset or ignition delay: check the "
+                "missile (its mass properties and thrust curve), the units and the track."
+            )
+        )
+    if not solve.converged:
+        out.append(f"the estimator did not converge ({solve.message}), so the values are not "
+                   "a measurement.")  # fmt: skip
+    return out + _doubts(solve)
+
+
 def _doubts(solve: Solve) -> list[str]:
     """Why the values are not a measurement, besides the goodness of fit."""
     out = [f"{d}, so the values are not a measurement." for d in solve.doubts]
@@ -518,22 +546,8 @@ def _doubts(solve: Solve) -> list[str]:
 def _warnings(
     solve: Solve, estimates: dict[str, Estimate], names: list[str], track: Track, law: str
 ) -> list[str]:
-    out: list[str] = []
-    unc, det, gof, values = solve.uncertainty, solve.detection, solve.goodness, solve.values
-    if gof is not None and not gof.ok:
-        out.append(
-            "the model does not describe this track, so the values are not a measurement: "
-            + "; ".join(gof.reasons)
-            + (
-                ". The residuals point to the cause: " + ", and ".join(solve.advice) + "."
-                if solve.advice
-                else ". The residuals point to no offset or ignition delay: check the "
-                "missile (its mass properties and thrust curve), the units and the track."
-            )
-        )
-    if not solve.converged:
-        out.append(f"the estimator did not converge ({solve.message}).")
-    th = solve.thrust
+    out: list[str] = list(_why_not(solve))
+    unc, det, values, th = solve.uncertainty, solve.detection, solve.values, solve.thrust
     if th.get("source") == "measured" and not th["shape_ok"]:
         out.append(
             f"the load cell is not the missile's thrust curve scaled and stretched (rms misfit "
@@ -541,7 +555,6 @@ def _warnings(
             f"p = {th['shape_p']:.2g}): the thrust driving the model is approximate; check the "
             "missile's thrust table."
         )
-    out.extend(_doubts(solve))
     if th.get("source") == "measured" and not th["level_ok"] and th["insisted"]:
         out.append(_level_text(th) + "; taken as measured, as --thrust measured insists.")
     if det is not None:

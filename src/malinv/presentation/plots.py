@@ -84,11 +84,24 @@ def fit_figure(result):
     fig = _figure(figsize=(11, 4.8))
     ax_xy, ax_res = fig.subplots(1, 2, width_ratios=[1.0, 1.3])
     _track_panels(r, ax_xy, ax_res, "fitted model")
-    alpha = r.parameters["alpha"]
-    spin = r.parameters["spin"]
-    text = f"alpha = {alpha.value * 1e3:.4g} mrad, spin = {spin.value:.4g} rev/s"
-    fig.suptitle(f"malinv fit: {Path(r.source).name if r.source else 'track'} ({text})")
+    fig.suptitle(
+        f"malinv fit: {Path(r.source).name if r.source else 'track'} ({_headline(r)})",
+        color="black" if r.measurement else "darkred",
+    )
     return fig
+
+
+def _headline(r) -> str:
+    """What a figure's title says of a result: alpha (or its upper limit) and spin,
+    flagged when the spin is ambiguous or the values are not a measurement."""
+    alpha, spin, det = r.parameters["alpha"], r.parameters["spin"], r.detection
+    if det is not None and not det.detected and det.alpha_upper95:
+        text = f"no malalignment detected: alpha < {det.alpha_upper95 * 1e3:.3g} mrad"
+    else:
+        text = f"alpha = {alpha.value * 1e3:.4g} mrad, spin = {spin.value:.4g} rev/s"
+        if r.spin_candidates:
+            text += f", spin AMBIGUOUS ({len(r.spin_candidates)} candidates)"
+    return text if r.measurement else f"NOT A MEASUREMENT: {text}"
 
 
 _AXIS = {
@@ -163,10 +176,10 @@ def filter_figure(result):
     for ax in series[:-1]:
         ax.tick_params(labelbottom=False)
     series[-1].set_xlabel("t [s]")
-    alpha = r.parameters["alpha"]
     fig.suptitle(
-        f"malinv filter: {Path(r.source).name if r.source else 'log'} (alpha = "
-        f"{alpha.value * 1e3:.4g} mrad, mean NIS {r.mean_nis:.3f})"
+        f"malinv filter: {Path(r.source).name if r.source else 'log'} ({_headline(r)}, mean "
+        f"NIS {r.mean_nis:.3f})",
+        color="black" if r.measurement else "darkred",
     )
     return fig
 

@@ -115,14 +115,23 @@ def filter_report(result, correlation_threshold: float = 0.5) -> str:
 
 def follow_line(result) -> str:
     """One line of a filter's estimate while it follows a log: the last sample's time,
-    the samples so far, and each free parameter +/- its standard error."""
+    the samples so far, and each free parameter +/- its standard error (alpha's 95%
+    upper limit when no malalignment is detected yet, and ``--`` for what the data do
+    not determine), then ``NOT A MEASUREMENT`` when it is not one."""
     parts = []
+    det = result.detection
     for name in result.history.values:
         est = result.parameters[name]
         factor, unit = _DISPLAY.get(name, (1.0, est.unit))
-        se = "" if est.stderr is None else f" +/- {est.stderr * factor:.3g}"
-        parts.append(f"{name} {est.value * factor:.6g}{se} {unit}")
-    return f"t = {result.t[-1]:.4f} s, {result.n_samples} samples: " + ", ".join(parts)
+        if name == "alpha" and det is not None and not det.detected and det.alpha_upper95:
+            parts.append(f"alpha < {det.alpha_upper95 * factor:.3g} {unit} (not detected)")
+        elif est.identifiable is False:
+            parts.append(f"{name} --")
+        else:
+            se = "" if est.stderr is None else f" +/- {est.stderr * factor:.3g}"
+            parts.append(f"{name} {est.value * factor:.6g}{se} {unit}")
+    flag = "" if result.measurement else "; NOT A MEASUREMENT"
+    return f"t = {result.t[-1]:.4f} s, {result.n_samples} samples: " + ", ".join(parts) + flag
 
 
 def _join(lines: list[str]) -> str:
