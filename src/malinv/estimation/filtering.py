@@ -41,6 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._threads import one_thread
 from ..dynamics.integrator import StepControl
 from ..dynamics.missile import Missile
 from ..errors import ComputationError, IncompleteTrack, InputError
@@ -360,6 +361,7 @@ def _pass_summary(start: float, p: ukf.Pass, values: dict[str, float]) -> dict:
     }
 
 
+@one_thread
 def filter(
     log: Track | str | Path,
     missile: Missile | str | None = None,

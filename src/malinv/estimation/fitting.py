@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._threads import one_thread
 from ..dynamics.integrator import StepControl
 from ..dynamics.missile import Missile, load_missile
 from ..dynamics.simulation import Setup
@@ -59,6 +60,7 @@ class FitOptions:
     exhaustive: bool = False
 
 
+@one_thread
 def local_fit(
     track: Track,
     start: dict[str, float],
@@ -89,6 +91,7 @@ def local_fit(
     )  # fmt: skip
 
 
+@one_thread
 def fit(
     track: Track | str | Path,
     missile: Missile | str | None = None,

@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 
+from .._threads import one_thread
 from ..dynamics.missile import Missile, load_missile
 from ..dynamics.simulation import Setup
 from ..errors import InputError
@@ -42,6 +43,7 @@ def _ar1_filter(jac: np.ndarray, rho: float, inverse: bool) -> np.ndarray:
     return out
 
 
+@one_thread
 def noise_covariances(
     t_s: np.ndarray,
     values: dict[str, float],

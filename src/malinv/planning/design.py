@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._threads import one_thread
 from ..dynamics.missile import Missile, Table, load_missile
 from ..dynamics.simulation import default_times, simulate
 from ..errors import InputError
@@ -331,6 +332,7 @@ def _values(spec, name: str) -> list[float]:
     return values
 
 
+@one_thread
 def design(
     missile: Missile | str = "report-typical",
     spins=(0.0,),
