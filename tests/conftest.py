@@ -62,3 +62,21 @@ def assert_global(track, result, truth: dict, tolerance: float = 1e-6, **fit_arg
     cost = 0.5 * float(residual @ residual) * inch**2
     at_truth = local_fit(track, truth, **fit_args)
     assert cost <= at_truth.cost * (1 + tolerance), (truth, result, cost, at_truth.cost)
+
+
+def nozzle(setup, t, names=(), control=None, t0_s=0.0, **values):
+    """Nozzle X, Y (m) at ``t`` and d(X, Y)/d(names), (n, 2, k) or None, through the
+    estimators' own calls (``nozzle_rows`` and ``sensitivity``). Parameters default to
+    alpha = phase = spin = ignition_time = 0, thrust_scale = 1 and the missile's
+    unbalance."""
+    from malinv.dynamics import model
+    from malinv.dynamics.simulation import nozzle_rows, sensitivity
+
+    full = {"alpha": 0.0, "phase": 0.0, "spin": 0.0, "ignition_time": 0.0, "thrust_scale": 1.0}
+    full.update(zip(model.UNBALANCE, setup.unbalance(), strict=True))
+    full.update(values)
+    rows, integrated = nozzle_rows(setup, full, np.asarray(t, float), tuple(names), control, t0_s)
+    if not names:
+        return rows[:, :2], None
+    jac = np.stack([sensitivity(rows, integrated, n, full) for n in names], axis=-1)
+    return rows[:, :2], jac

@@ -122,13 +122,14 @@ def test_the_filter_agrees_with_the_fit_across_spins(spin):
     ],
 )
 def test_the_filters_coarser_steps_keep_the_track_within_2e8_in(missile, alpha, spin, t_end):
+    from conftest import nozzle
     from malinv.dynamics.integrator import StepControl
-    from malinv.dynamics.simulation import nozzle_track
 
     setup = Setup(load_missile(missile))
     t = np.arange(int(t_end * 1000) + 1) / 1000
-    coarse, _ = nozzle_track(setup, alpha, 0.3, spin, t, control=filtering.FILTER_CONTROL)
-    fine, _ = nozzle_track(setup, alpha, 0.3, spin, t, control=StepControl(0.0025, 0.0375))
+    values = {"alpha": alpha, "phase": 0.3, "spin": spin}
+    coarse, _ = nozzle(setup, t, control=filtering.FILTER_CONTROL, **values)
+    fine, _ = nozzle(setup, t, control=StepControl(0.0025, 0.0375), **values)
     assert np.abs(coarse - fine).max() / 0.0254 < 2e-8
 
 

@@ -156,7 +156,12 @@ def test_cli_text_json_output_and_plot(tmp_path, capsys):
         "offset_x",
         "offset_y",
         "thrust_scale",
+        "cg_offset_x",
+        "cg_offset_y",
+        "tilt_x",
+        "tilt_y",
     }
+    assert params["cg_offset_x"]["unit"] == "in" and params["tilt_y"]["unit"] == "rad"
     for name, entry in params.items():
         assert set(entry) >= {"value", "stderr", "ci95", "unit", "free", "identifiable"}
         if entry["free"]:

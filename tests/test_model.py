@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import load_reference, reference_cases
+from conftest import load_reference, nozzle, reference_cases
 from malinv import load_missile, simulate
 from malinv.dynamics.integrator import StepControl
-from malinv.dynamics.simulation import Setup, nozzle_track
+from malinv.dynamics.simulation import Setup
 from malinv.units import INCH_M
 
 
@@ -51,13 +51,10 @@ def test_error_falls_at_eighth_order(missile, spin):
     thrust knots off the sample grid, so this also checks the breakpoint splitting."""
     setup = Setup(load_missile(missile))
     t = np.arange(1, 25) * 0.05
-    args = (3e-3, 0.3, spin, t)
-    ref, _ = nozzle_track(setup, *args, ignition_time=0.013, control=_pure(2e-4))
+    args = {"alpha": 3e-3, "phase": 0.3, "spin": spin, "ignition_time": 0.013}
+    ref, _ = nozzle(setup, t, control=_pure(2e-4), **args)
     steps = [0.05, 0.025, 0.0125, 0.00625]
-    errors = [
-        np.abs(nozzle_track(setup, *args, ignition_time=0.013, control=_pure(h))[0] - ref).max()
-        for h in steps
-    ]
+    errors = [np.abs(nozzle(setup, t, control=_pure(h), **args)[0] - ref).max() for h in steps]
     orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
     assert np.all(orders > 7.3), orders
     assert np.all(orders < 8.7), orders
@@ -74,7 +71,7 @@ def test_sensitivities_match_finite_differences(typical):
         "ignition_time": 0.0123,
         "thrust_scale": 1.1,
     }
-    _, jac = nozzle_track(setup, t_s=t, jacobian=True, **params)
+    _, jac = nozzle(setup, t, tuple(params), **params)
     steps = {
         "alpha": 1e-6,
         "phase": 1e-5,
@@ -85,9 +82,7 @@ def test_sensitivities_match_finite_differences(typical):
     for k, (name, h) in enumerate(steps.items()):
         plus = dict(params, **{name: params[name] + h})
         minus = dict(params, **{name: params[name] - h})
-        fd = (nozzle_track(setup, t_s=t, **plus)[0] - nozzle_track(setup, t_s=t, **minus)[0]) / (
-            2 * h
-        )
+        fd = (nozzle(setup, t, **plus)[0] - nozzle(setup, t, **minus)[0]) / (2 * h)
         scale = np.abs(jac[:, :, k]).max()
         assert scale > 0
         assert np.abs(fd - jac[:, :, k]).max() < 1e-7 * scale, name
@@ -195,9 +190,9 @@ def test_halving_the_steps_changes_the_track_by_less_than_the_tolerance(
     less than that."""
     setup = Setup(load_missile(missile))
     t = np.arange(int(t_end * 1000) + 1) / 1000
-    default, _ = nozzle_track(setup, alpha, 0.3, spin, t)
+    default, _ = nozzle(setup, t, alpha=alpha, phase=0.3, spin=spin)
     finer = StepControl(h_max_s=0.005, max_turn_rad=0.075)
-    halved, _ = nozzle_track(setup, alpha, 0.3, spin, t, control=finer)
+    halved, _ = nozzle(setup, t, control=finer, alpha=alpha, phase=0.3, spin=spin)
     assert np.abs(default - halved).max() / INCH_M < 1e-9
 
 
@@ -207,8 +202,8 @@ def test_the_square_wave_missile_at_a_huge_alpha_is_integrated_not_nan():
     converged (it used to be 2400 NaN cells)."""
     setup = Setup(load_missile("report-square-wave"))
     t = np.arange(1201) / 1000
-    default, _ = nozzle_track(setup, 1.5, 0.0, 0.0, t)
-    halved, _ = nozzle_track(setup, 1.5, 0.0, 0.0, t, control=StepControl(0.005, 0.075))
+    default, _ = nozzle(setup, t, alpha=1.5)
+    halved, _ = nozzle(setup, t, control=StepControl(0.005, 0.075), alpha=1.5)
     assert np.all(np.isfinite(default))
     assert np.abs(default - halved).max() / INCH_M < 5e-9
 

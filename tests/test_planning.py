@@ -203,17 +203,15 @@ def test_a_term_that_shows_is_the_one_the_goodness_of_fit_flags(size, shows):
 def test_the_bounds_under_correlated_noise_are_the_dense_formulas():
     from scipy.linalg import toeplitz
 
-    from malinv.dynamics.model import SENS_NAMES
-    from malinv.dynamics.simulation import Setup, default_times, nozzle_track
+    from conftest import nozzle
+    from malinv.dynamics.simulation import Setup, default_times
     from malinv.planning.bounds import noise_covariances
 
     t, sigma, rho = default_times(0.4, 250.0), 0.02 * INCH_M, 0.8
     values = {"alpha": 3e-3, "phase": 0.7, "spin": 5.0}
     names, crb, ls = noise_covariances(t, values, sigma, noise_rho=rho)
-    _, jac5 = nozzle_track(Setup(malinv.load_missile("report-typical")), 3e-3, 0.7, 5.0, t, 0.0,
-                           jacobian=True)  # fmt: skip
-    cols = [SENS_NAMES.index(n) for n in names]
-    blocks = [jac5[:, axis, cols] for axis in (0, 1)]
+    _, jac = nozzle(Setup(malinv.load_missile("report-typical")), t, tuple(names), **values)
+    blocks = [jac[:, axis, :] for axis in (0, 1)]
     corr = toeplitz(rho ** np.arange(len(t)))
     info = sum(b.T @ np.linalg.solve(corr, b) for b in blocks) / sigma**2
     bread = np.linalg.inv(sum(b.T @ b for b in blocks))

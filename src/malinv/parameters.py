@@ -1,7 +1,10 @@
 """The estimated parameters: names, defaults, units, bounds (CONVENTIONS.md).
 
 Every estimator (the fit, the filter) speaks this vocabulary; values are SI inside
-(rad, rev/s for spin, s, m, 1).
+(rad, rev/s for spin, s, m, 1). The unbalance (CONVENTIONS "Unbalance") is four
+parameters: the CG's offset from the axis (``cg_offset_x``, ``cg_offset_y``, a length)
+and the tilt of the principal axes (``tilt_x``, ``tilt_y``, rad); ``unbalance`` names
+all four.
 """
 
 from __future__ import annotations
@@ -10,7 +13,10 @@ import math
 
 from .errors import InputError
 
-PARAMETERS = ("alpha", "phase", "spin", "ignition_time", "offset_x", "offset_y", "thrust_scale")
+UNBALANCE = ("cg_offset_x", "cg_offset_y", "tilt_x", "tilt_y")
+PARAMETERS = (
+    "alpha", "phase", "spin", "ignition_time", "offset_x", "offset_y", "thrust_scale", *UNBALANCE
+)  # fmt: skip
 DEFAULT_FREE = ("alpha", "phase", "spin")
 DEFAULT_VALUES = {
     "alpha": 0.0,
@@ -20,8 +26,13 @@ DEFAULT_VALUES = {
     "offset_x": 0.0,
     "offset_y": 0.0,
     "thrust_scale": 1.0,
+    "cg_offset_x": 0.0,
+    "cg_offset_y": 0.0,
+    "tilt_x": 0.0,
+    "tilt_y": 0.0,
 }
-ALIASES = {"offset": ("offset_x", "offset_y")}
+ALIASES = {"offset": ("offset_x", "offset_y"), "unbalance": UNBALANCE}
+LENGTHS = ("offset_x", "offset_y", "cg_offset_x", "cg_offset_y")  # in the track's unit
 # Parameters that act only through the thrust moment: with no malalignment they have
 # no effect on the track.
 THRUST_ONLY = ("phase", "spin", "ignition_time", "thrust_scale")
@@ -30,6 +41,8 @@ MAX_ALPHA_RAD = 0.2
 MAX_SPIN_REV_S = 50.0
 THRUST_SCALE_RANGE = (0.05, 20.0)
 IGNITION_MARGIN_S = 1.0  # the ignition may precede the first sample by this much
+MAX_CG_OFFSET_M = 0.05  # 5 cm off the axis: no balanced-by-design missile is that far out
+MAX_TILT_RAD = 0.05  # 3 degrees of principal-axis tilt
 TWO_PI = 2.0 * math.pi
 
 
@@ -41,11 +54,19 @@ def unit_of(name: str, length_unit: str) -> str:
         "spin": "rev/s",
         "ignition_time": "s",
         "thrust_scale": "1",
+        "tilt_x": "rad",
+        "tilt_y": "rad",
     }.get(name, length_unit)
 
 
+def is_length(name: str) -> bool:
+    """Whether parameter ``name`` is a length (reported in the track's length unit)."""
+    return name in LENGTHS
+
+
 def expand_names(names: list[str] | tuple[str, ...], source: str, where: str) -> list[str]:
-    """Parameter names with ``offset`` expanded to ``offset_x``, ``offset_y``.
+    """Parameter names with the aliases expanded (``offset``: ``offset_x``, ``offset_y``;
+    ``unbalance``: ``cg_offset_x``, ``cg_offset_y``, ``tilt_x``, ``tilt_y``).
 
     Raises
     ------
@@ -62,15 +83,22 @@ def expand_names(names: list[str] | tuple[str, ...], source: str, where: str) ->
                 raise InputError(
                     source,
                     where,
-                    f"unknown parameter {name!r} (parameters: {', '.join(PARAMETERS)}, offset)",
+                    f"unknown parameter {name!r} (parameters: {', '.join(PARAMETERS)}, "
+                    f"{', '.join(ALIASES)})",
                 )
             if item not in out:
                 out.append(item)
     return out
 
 
-def check_value(name: str, value: float, source: str, where: str) -> float:
-    """A fixed value in its reporting unit, refused when outside the model's range."""
+def check_value(
+    name: str, value: float, source: str, where: str, length_m: float | None = None
+) -> float:
+    """A fixed value in its reporting unit, refused when outside the model's range.
+
+    ``length_m`` is the metres in the reporting unit of a length (default: the range
+    of a CG offset is not checked, its unit being unknown).
+    """
     number = float(value)
     if not math.isfinite(number):
         raise InputError(source, where, f"{name} = {value!r} is not a finite number")
@@ -90,6 +118,14 @@ def check_value(name: str, value: float, source: str, where: str) -> float:
         raise InputError(source, where, f"thrust_scale = {number:g} is outside [{lo:g}, {hi:g}]")
     if name in ("ignition_time", "offset_x", "offset_y") and abs(number) > 1e6:
         raise InputError(source, where, f"{name} = {number:g} is out of range")
+    if name in ("cg_offset_x", "cg_offset_y") and length_m is not None:
+        if abs(number) * length_m > MAX_CG_OFFSET_M:
+            limit = MAX_CG_OFFSET_M / length_m
+            raise InputError(source, where, f"{name} = {number:g} is outside +-{limit:g}")
+    if name in ("tilt_x", "tilt_y") and abs(number) > MAX_TILT_RAD:
+        raise InputError(
+            source, where, f"{name} = {number:g} rad is outside +-{MAX_TILT_RAD:g} rad"
+        )
     return number
 
 

@@ -20,6 +20,7 @@ FOOT_M = 0.3048
 LBF_N = 4.4482216152605
 SLUG_KG = LBF_N / FOOT_M
 LBM_KG = 0.45359237
+OUNCE_KG = LBM_KG / 16.0  # avoirdupois ounce (mass)
 STANDARD_GRAVITY_M_S2 = 9.80665
 
 # Dimension vectors are (mass, length, time) exponents.
@@ -34,6 +35,7 @@ _BASE: dict[str, tuple[float, tuple[int, int, int]]] = {
     "kg": (1.0, (1, 0, 0)),
     "g": (0.001, (1, 0, 0)),
     "lbm": (LBM_KG, (1, 0, 0)),
+    "oz": (OUNCE_KG, (1, 0, 0)),
     "slug": (SLUG_KG, (1, 0, 0)),
     "n": (1.0, (1, 1, -2)),
     "lbf": (LBF_N, (1, 1, -2)),
@@ -49,6 +51,7 @@ _BASE: dict[str, tuple[float, tuple[int, int, int]]] = {
 LENGTH = (0, 1, 0)
 TIME = (0, 0, 1)
 MASS = (1, 0, 0)
+MASS_LENGTH = (1, 1, 0)  # a static unbalance
 FORCE = (1, 1, -2)
 INERTIA = (1, 2, 0)
 TORQUE = (1, 2, -2)
@@ -60,7 +63,8 @@ RATE = (0, 0, -1)
 DIMENSION_NAMES = {
     LENGTH: "a length (m, cm, mm, in, ft)",
     TIME: "a time (s, ms)",
-    MASS: "a mass (kg, g, lbm, slug)",
+    MASS: "a mass (kg, g, lbm, oz, slug)",
+    MASS_LENGTH: "a static unbalance, mass times length (e.g. g*mm, oz*in)",
     FORCE: "a force (N, lbf, kgf)",
     INERTIA: "a moment of inertia (e.g. kg*m^2, slug*in^2, slug*ft^2)",
     TORQUE: "a torque (e.g. N*m, lbf*in, lbf*ft)",

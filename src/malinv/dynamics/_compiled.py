@@ -1,13 +1,15 @@
 """Build the CasADi model once, compile it to C once, and cache the result on disk.
 
 The generated C does not depend on the missile or the track (those arrive as data),
-so one shared library serves every call. It holds the model's step functions, the
-integration driver (``_driver.c``) that loops them, and the right-hand side. It is
-keyed by a hash of everything the C code depends on and kept in
-``$MALINV_CACHE_DIR`` (default ``~/.cache/malinv``). Libraries of other malinv
-versions stay (``malinv cache clean`` removes them); a lock file makes concurrent
-processes compile once while the others wait, and the finished library is moved into
-place atomically, so a reader never sees half of one.
+so one shared library serves every call. It holds the model's functions (the tables
+of :mod:`malinv.dynamics._abi`), the integration driver (``_driver.c``) that loops
+them, and the start models' algebra. It is keyed by a hash of everything the C code
+depends on and kept in ``$MALINV_CACHE_DIR`` (default ``~/.cache/malinv``).
+Libraries of other malinv versions stay (``malinv cache clean`` removes them); a lock
+file makes concurrent processes compile once while the others wait, and the finished
+library is moved into place atomically, so a reader never sees half of one. The code
+is compiled in several translation units at once (one per core, up to four), then
+linked.
 
 Without a C compiler malinv falls back to CasADi's virtual machine: the same numbers,
 much slower, with a warning.
@@ -31,26 +33,13 @@ from pathlib import Path
 import casadi as ca
 
 from ..errors import MalinvWarning
-from . import model
+from . import _abi, model
 
-# The step functions, in the order of the driver's table (``MALINV_STEPS``): name,
-# whether built for the ideal stand, sensitivity variant (None for the plain step).
-STEP_FUNCTIONS = (
-    ("step", False, None),
-    ("step_ideal", True, None),
-    ("sens5", False, "sens5"),
-    ("sens5_ideal", True, "sens5"),
-    ("sens2_ideal", True, "sens2"),
-)
-RHS_FUNCTIONS = (("rhs", False), ("rhs_ideal", True))
-PREFIX = "malinv_"
-_FLAGS = ("-O1", "-fPIC", "-shared")
+PREFIX = _abi.PREFIX
+_FLAGS = ("-O1", "-fPIC")
+_DRIVER_FLAGS = ("-O2", "-fPIC")
 LIBRARY_GLOB = "malinv_model_*.so"
-
-
-def variant_of(name: str) -> str | None:
-    """The sensitivity variant (``"sens5"``, ``"sens2"``) of a step function, or None."""
-    return next(v for n, _, v in STEP_FUNCTIONS if n == name)
+MAX_UNITS = 4
 
 
 def cache_dir() -> Path:
@@ -62,16 +51,52 @@ def cache_dir() -> Path:
     return Path(base) / "malinv"
 
 
+def _tangent_function(name: str, stand: str, k: int) -> ca.Function:
+    """The right-hand side and its derivative along ``k`` directions (the stage loop):
+    ``(x, tau, p, c, seg, dx, dtau, dp) -> (f, df)``."""
+    st = model.STANDS[stand]
+    x, p_in, c_in, _, p, c = model._inputs(st)
+    tau = ca.SX.sym("tau")
+    seg = ca.SX.sym("seg", model.N_STEP_DATA - 4)
+    f = model.rhs(x, tau, p, c, seg, model.body(p))
+    dx = ca.SX.sym("dx", model.N_STATE, k)
+    dtau = ca.SX.sym("dtau", 1, k)
+    dp = ca.SX.sym("dp", model.N_PARAM, k)
+    df = ca.jtimes(f, ca.vertcat(x, tau, p_in), ca.vertcat(dx, dtau, dp))
+    return ca.Function(
+        name, [x, tau, p_in, c_in, seg, dx, dtau, dp], [f, df],
+        ["x", "tau", "p", "c", "seg", "dx", "dtau", "dp"], ["f", "df"],
+    )  # fmt: skip
+
+
 @lru_cache(maxsize=1)
 def symbolic() -> dict[str, ca.Function]:
-    """The model's CasADi functions by driver name (built once per process)."""
-    built = {ideal: model.build_functions(ideal) for ideal in (False, True)}
+    """The library's CasADi functions by name (built once per process)."""
     out: dict[str, ca.Function] = {}
-    for name, ideal, variant in STEP_FUNCTIONS:
-        out[name] = built[ideal][variant or "step"]
-    for name, ideal in RHS_FUNCTIONS:
-        out[name] = built[ideal]["rhs"]
+    for s in _abi.STEPS:
+        stand = model.STANDS[s.stand]
+        out[s.name] = (
+            model.sensitivity_function(s.name, stand, s.directions)
+            if s.directions
+            else model.step_function(s.name, stand)
+        )
+    for name, stand, k in _abi.TANGENTS:
+        out[name] = _tangent_function(name, stand, k)
+    for name, stand in _abi.RHS:
+        out[name] = model.rhs_function(name, model.STANDS[stand])
+    out[_abi.START] = model.start_function(_abi.START)
     return out
+
+
+@lru_cache(maxsize=16)
+def sensitivity_step(stand: str, directions: tuple[str, ...]) -> ca.Function:
+    """A monolithic step along any ``directions`` on ``stand`` (CasADi's virtual
+    machine: the fallback's, and the tests' reference for the compiled stage loop)."""
+    name = "sens_" + stand + "_" + "_".join(directions)
+    st = model.STANDS[stand]
+    if not directions:
+        return model.step_function(name, st)
+    return model.sensitivity_function(name, st, directions)
 
 
 def _driver_source() -> str:
@@ -82,19 +107,45 @@ def library_path() -> Path:
     """Cache path of the compiled model, keyed by everything the C code depends on."""
     here = Path(__file__).parent
     digest = hashlib.sha256()
-    for module in ("model.py", "_tableau.py", "_compiled.py", "_driver.c"):
+    for module in ("model.py", "_tableau.py", "_abi.py", "_compiled.py", "_driver.c"):
         digest.update((here / module).read_bytes())
-    digest.update(f"{ca.__version__} {_FLAGS} {sys.platform}".encode())
+    digest.update(f"{ca.__version__} {_FLAGS} {_DRIVER_FLAGS} {sys.platform}".encode())
     return cache_dir() / f"malinv_model_{digest.hexdigest()[:16]}.so"
 
 
-def _source() -> str:
-    gen = ca.CodeGenerator("malinv_model.c", {"with_header": False})
-    for name, fn in symbolic().items():
+def _units(count: int) -> list[list[ca.Function]]:
+    """The generated functions in ``count`` groups of about equal size."""
+    functions = sorted(symbolic().values(), key=lambda f: -f.n_instructions())
+    groups: list[list[ca.Function]] = [[] for _ in range(count)]
+    sizes = [0] * count
+    for fn in functions:
+        k = sizes.index(min(sizes))
+        groups[k].append(fn)
+        sizes[k] += fn.n_instructions()
+    return [g for g in groups if g]
+
+
+def _generated_source(functions: list[ca.Function], name: str) -> str:
+    gen = ca.CodeGenerator(name, {"with_header": False})
+    for fn in functions:
         gen.add(
-            ca.Function(PREFIX + name, fn.sx_in(), fn.call(fn.sx_in()), fn.name_in(), fn.name_out())
+            ca.Function(
+                PREFIX + fn.name(), fn.sx_in(), fn.call(fn.sx_in()), fn.name_in(), fn.name_out()
+            )
         )
-    return gen.dump() + "\n" + _driver_source()
+    return gen.dump()
+
+
+def sources() -> dict[str, str]:
+    """The library's C translation units by file name: the generated model code, in
+    groups, and the driver behind the header written from :mod:`._abi`."""
+    count = max(1, min(MAX_UNITS, os.cpu_count() or 1))
+    out = {
+        f"model_{k}.c": _generated_source(group, f"model_{k}.c")
+        for k, group in enumerate(_units(count))
+    }
+    out["driver.c"] = _abi.header() + "\n" + _driver_source()
+    return out
 
 
 def _compile(target: Path, compiler: str) -> bool:
@@ -110,11 +161,34 @@ def _compile(target: Path, compiler: str) -> bool:
         if target.is_file():
             return False
         with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
-            c_file = Path(tmp) / "malinv_model.c"
-            c_file.write_text(_source())
+            objects, jobs = [], []
+            units = sources()
+            for name in ["driver.c", *(n for n in units if n != "driver.c")]:
+                c_file = Path(tmp) / name
+                c_file.write_text(units[name])
+                obj = c_file.with_suffix(".o")
+                flags = _DRIVER_FLAGS if name == "driver.c" else _FLAGS
+                jobs.append(
+                    subprocess.Popen(
+                        [compiler, *flags, "-c", str(c_file), "-o", str(obj)],
+                        stdout=subprocess.PIPE,
+                        stderr=subprocess.PIPE,
+                    )
+                )
+                objects.append(str(obj))
+            try:
+                for job in jobs:  # the driver first: it fails fastest
+                    _, err = job.communicate()
+                    if job.returncode:
+                        raise subprocess.CalledProcessError(job.returncode, job.args, stderr=err)
+            finally:
+                for job in jobs:
+                    if job.poll() is None:
+                        job.kill()
+                        job.wait()
             built = Path(tmp) / target.name
             subprocess.run(
-                [compiler, *_FLAGS, str(c_file), "-o", str(built), "-lm"],
+                [compiler, "-shared", *objects, "-o", str(built), "-lm"],
                 check=True,
                 capture_output=True,
             )
@@ -140,44 +214,43 @@ def clean_cache(keep_current: bool = True) -> list[Path]:
 
 @dataclass(frozen=True)
 class Model:
-    """The loaded model: the C driver (or None) and the CasADi functions.
+    """The loaded model: the C entry points (or None) and the CasADi functions.
 
-    ``driver`` is the library's ``malinv_run`` and ``ukf`` its ``malinv_ukf`` (ctypes)
-    when compiled; ``functions``
-    maps each name of ``STEP_FUNCTIONS`` and ``RHS_FUNCTIONS`` to a callable CasADi
-    function (compiled, or the virtual machine's).
+    ``run`` is the library's ``malinv_run`` and ``ukf`` its ``malinv_ukf`` (ctypes,
+    each taking a pointer to its :mod:`._abi` struct) when compiled; ``lib`` the
+    library itself (for the helpers the tests call); ``functions`` maps each name of
+    :func:`malinv.dynamics._abi.function_names` to a callable CasADi function
+    (compiled, or the virtual machine's).
     """
 
-    driver: object | None
+    run: object | None
     functions: dict[str, ca.Function]
     library: Path | None
     compiled_here: bool = False
     ukf: object | None = None
+    lib: ctypes.CDLL | None = None
+
+    @property
+    def driver(self) -> object | None:
+        """The compiled integration driver (None in the virtual machine)."""
+        return self.run
 
 
 def _load(library: Path, compiled_here: bool = False) -> Model:
     lib = ctypes.CDLL(str(library))
+    _abi.check(lib, str(library))
     run = lib.malinv_run
-    ptr, i64p = ctypes.c_void_p, ctypes.POINTER(ctypes.c_longlong)
-    run.argtypes = [
-        ctypes.c_int, ctypes.c_int, ptr, ptr, ptr, ctypes.c_int, ptr, ptr, ptr, ptr, ptr,
-        ctypes.c_int, ctypes.c_int, ctypes.c_double, ctypes.c_double, ctypes.c_longlong,
-        ptr, ptr, i64p,
-    ]  # fmt: skip
+    run.argtypes = [ctypes.POINTER(_abi.RunArgs)]
     run.restype = ctypes.c_int
     ukf = lib.malinv_ukf
-    i32, f64, i32p = ctypes.c_int, ctypes.c_double, ctypes.POINTER(ctypes.c_int)
-    ukf.argtypes = [
-        i32, i32, i32, ptr, ptr, f64, ptr, ptr, ptr, ptr, ptr, ptr, ptr, ptr, ptr, i32, ptr,
-        ptr, f64, f64, f64, ctypes.c_longlong, ptr, ptr, ptr, ptr, ptr, ptr, ptr, ptr, ptr,
-        i32p, i64p,
-    ]  # fmt: skip
+    ukf.argtypes = [ctypes.POINTER(_abi.UkfArgs)]
     ukf.restype = ctypes.c_int
-    if lib.malinv_n_step_functions() != len(STEP_FUNCTIONS):
-        raise OSError(f"{library}: the driver's step table does not match")
-    names = [name for name, *_ in STEP_FUNCTIONS] + [name for name, _ in RHS_FUNCTIONS]
-    fns = {name: ca.external(PREFIX + name, str(library)) for name in names}
-    return Model(run, fns, library, compiled_here, ukf)
+    lib.malinv_watch.argtypes = [ctypes.POINTER(ctypes.c_int)]
+    lib.malinv_watch.restype = ctypes.c_int
+    lib.malinv_unwatch.argtypes = []
+    lib.malinv_unwatch.restype = None
+    fns = {name: ca.external(PREFIX + name, str(library)) for name in _abi.function_names()}
+    return Model(run, fns, library, compiled_here, ukf, lib)
 
 
 def _fallback(reason: str) -> Model:

@@ -94,8 +94,6 @@ B = (
     0.04471061572777259,
 )
 
-ORDER = 8
-
 # Extra stages 13-15 (0-based) for the dense output, as (j, a_ij) pairs; stage 12 is
 # f(t + h, y_new), i.e. the row B.
 C_EXTRA = (

@@ -13,30 +13,35 @@ Panel boundaries tied to a knot move with the ignition time (a node at
 differentiable in it too: the sensitivities are the exact derivatives of the
 discrete solution (the substep counts, integers, held fixed).
 
+A step is a :class:`Variant`: a monolithic compiled step (the balanced stand's
+sensitivities along alpha and spin, or also the ignition time and thrust scale; the
+plain steps), or the driver's loop over the scheme's stages along any directions.
+
 The loop runs in C (``_driver.c``) when a compiler is available, else in
-:func:`_run_python`, its twin on CasADi's virtual machine.
+:func:`_run_python`, its twin on CasADi's virtual machine. Every compiled call is
+bounded (:class:`StepControl`) and stops on Ctrl-C or SIGTERM (:func:`call`).
 """
 
 from __future__ import annotations
 
 import ctypes
 import math
+import threading
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..errors import ComputationError
-from . import _compiled, model
+from . import _abi, _compiled, model
 
 N_X = model.N_STATE
 N_DATA = model.N_STEP_DATA
 N_DENSE = 7
-IGNITION_COLUMN = model.SENS_NAMES.index("ignition_time")
 
 
 @dataclass(frozen=True)
 class StepControl:
-    """How finely to integrate.
+    """How finely to integrate, and how much work one call may do.
 
     Attributes
     ----------
@@ -45,13 +50,20 @@ class StepControl:
     max_turn_rad
         Largest rotation of the body in one substep, rad.
     max_steps
-        Substeps allowed in one call; more is a :class:`ComputationError` (the motion
-        is too violent to integrate in bounded time).
+        Substeps allowed in one call (all parameter sets, all samples of a filter's
+        pass together); more is a :class:`ComputationError`.
+    max_rate_rad_s
+        A body turning faster than this (rad/s) has diverged: a
+        :class:`ComputationError`. The fit's most violent motion (alpha 0.2 rad, spin
+        50 rev/s) stays below 1500 rad/s; the bound keeps every panel to at most
+        ``h_max_s max_rate_rad_s / max_turn_rad`` substeps, so a wild input cannot
+        run for minutes.
     """
 
     h_max_s: float = 0.01
     max_turn_rad: float = 0.15
     max_steps: int = 50_000_000
+    max_rate_rad_s: float = 2e4
 
 
 DEFAULT_CONTROL = StepControl()
@@ -193,6 +205,58 @@ def sample_output(
     return np.concatenate([xy, jac.reshape(len(x), -1)], axis=1)
 
 
+@dataclass(frozen=True)
+class Variant:
+    """A compiled step: a monolithic function, or the stage loop, and its directions.
+
+    Attributes
+    ----------
+    stand
+        A name of :data:`malinv.dynamics.model.STANDS`.
+    directions
+        The sensitivity directions it integrates (names of ``model.SENS_NAMES``).
+    step
+        Index of the monolithic function in :data:`malinv.dynamics._abi.STEPS`, or -1:
+        the driver's loop over the stages on ``stand``.
+    """
+
+    stand: str
+    directions: tuple[str, ...]
+    step: int
+
+    @property
+    def n_dir(self) -> int:
+        """Number of sensitivity directions."""
+        return len(self.directions)
+
+    @property
+    def ign_col(self) -> int:
+        """Index of the ignition time among the directions, or -1."""
+        d = self.directions
+        return d.index("ignition_time") if "ignition_time" in d else -1
+
+    def step_function(self):
+        """The CasADi step ``(z, p, c, d) -> (z_next, F)`` of this variant (for the
+        Python twin: the monolithic function, or the stage loop's equal on CasADi's
+        virtual machine)."""
+        if self.step >= 0:
+            return _compiled.load().functions[_abi.STEPS[self.step].name]
+        return _compiled.sensitivity_step(self.stand, self.directions)
+
+
+def variant(stand: str, directions: tuple[str, ...]) -> Variant:
+    """The fastest step on ``stand`` (or a stand more general) that integrates exactly
+    ``directions``: a monolithic function if there is one, else the stage loop."""
+    directions = tuple(directions)
+    for k, s in enumerate(_abi.STEPS):
+        if s.stand == stand and s.directions == directions:
+            return Variant(stand, directions, k)
+    if not directions:
+        raise ValueError(f"no plain step on stand {stand!r}")
+    loop_stand = stand if stand in _abi.LOOP_STANDS else _abi.LOOP_STANDS[0]
+    return Variant(loop_stand, directions, -1)
+
+
 def _run_python(
     fn,
     n_dir: int,
@@ -209,7 +273,11 @@ def _run_python(
     nozzle_z_m: float,
     control: StepControl,
 ) -> tuple[np.ndarray, np.ndarray, int]:
-    """The driver's loop in Python on a CasADi function (no C compiler)."""
+    """The driver's loop in Python on a CasADi step function (no C compiler).
+
+    Returns the output rows, each set's final augmented state and the substeps
+    taken; raises what the driver's status would.
+    """
     n_out = (2 + 2 * n_dir) if mode == "xy" else N_X * (1 + n_dir)
     out = np.zeros((len(sample_f), n_out))
     z_end = np.zeros_like(z0)
@@ -221,11 +289,14 @@ def _run_python(
             row = panels[k]
             h = row[2] + row[3] * t_ign
             rate = float(np.linalg.norm(z[4:7]))
+            if not rate <= control.max_rate_rad_s:
+                raise failure(_abi.CODE["TOO_FAST" if math.isfinite(rate) else "NOT_FINITE"],
+                              control)  # fmt: skip
             m = max(1, math.ceil(abs(h) * rate / control.max_turn_rad))
             z_panel = z.copy()
             for attempt in range(8):
                 if total + m > control.max_steps:
-                    raise _too_many(control)
+                    raise failure(_abi.CODE["TOO_MANY_STEPS"], control)
                 z = z_panel.copy()
                 peak = rate
                 lo, hi = sample_offset[k], sample_offset[k + 1]
@@ -237,16 +308,19 @@ def _run_python(
                     d[2], d[3] = row[2] / m, row[3] / m
                     z_next, dense = (np.asarray(v).ravel() for v in fn(z, p[i], c[i], d))
                     if not np.all(np.isfinite(z_next)):
-                        raise _not_finite()
+                        raise failure(_abi.CODE["NOT_FINITE"], control)
                     here = np.flatnonzero(js == j) + lo
                     if here.size:
                         _emit(out, here, z, dense, sample_f, sample_df, m, j, n_dir, mode,
                               ign_col, nozzle_z_m)  # fmt: skip
                     z = z_next
-                    peak = max(peak, float(np.linalg.norm(z[4:7])))
+                    r = float(np.linalg.norm(z[4:7]))
+                    if not r <= control.max_rate_rad_s:
+                        raise failure(_abi.CODE["TOO_FAST"], control)
+                    peak = max(peak, r)
                 need = math.ceil(abs(h) * peak / control.max_turn_rad)
+                total += m  # a discarded pass counts against the bound too
                 if need <= m or attempt == 7:
-                    total += m
                     break
                 m = need
         z_end[i] = z
@@ -269,18 +343,30 @@ def _emit(out, here, z, dense, sample_f, sample_df, m, j, n_dir, mode, ign_col, 
     out[here] = sample_output(x, sens, mode, nozzle_z_m)
 
 
-def _not_finite() -> ComputationError:
-    return ComputationError(
-        "the model's state became non-finite (the motion is too violent for the "
-        "integrator: check the malalignment and the missile's mass properties)"
-    )
-
-
-def _too_many(control: StepControl) -> ComputationError:
-    return ComputationError(
-        f"the motion needs more than {control.max_steps} integration steps (the body "
-        "turns too fast to integrate in bounded time: check alpha, spin and the missile)"
-    )
+def failure(status: int, control: StepControl) -> ComputationError:
+    """The error of a driver status (see :data:`malinv.dynamics._abi.STATUS`)."""
+    name = next((n for n, code, _ in _abi.STATUS if code == status), None)
+    if name == "NOT_FINITE":
+        return ComputationError(
+            "the model's state became non-finite (the motion is too violent for the "
+            "integrator: check the malalignment and the missile's mass properties)"
+        )
+    if name == "TOO_MANY_STEPS":
+        return ComputationError(
+            f"the motion needs more than {control.max_steps} integration steps (the body "
+            "turns too fast to integrate in bounded time: check alpha, spin and the missile)"
+        )
+    if name == "TOO_FAST":
+        return ComputationError(
+            f"the body turned faster than {control.max_rate_rad_s:g} rad/s (the motion "
+            "diverged: check alpha, spin and the missile)"
+        )
+    if name == "CANCELLED":
+        return ComputationError("the computation was interrupted")
+    if name == "NO_MEMORY":
+        return ComputationError("the compiled model ran out of memory")
+    text = dict((code, t) for _, code, t in _abi.STATUS).get(status, "unknown")
+    return ComputationError(f"the compiled model failed (status {status}: {text})")
 
 
 def pointer(a: np.ndarray) -> ctypes.c_void_p:
@@ -288,8 +374,32 @@ def pointer(a: np.ndarray) -> ctypes.c_void_p:
     return a.ctypes.data_as(ctypes.c_void_p)
 
 
+def call(entry, args: ctypes.Structure) -> int:
+    """Call a compiled entry point on its argument struct, so that it can be stopped.
+
+    From Python's main thread, Ctrl-C and SIGTERM set the struct's cancel flag for the
+    length of the call (``malinv_watch``): the loop stops at its next substep, and
+    Python then raises what the signal's handler raises (``KeyboardInterrupt``, or the
+    program's own exception). Returns the status.
+    """
+    cancel = ctypes.c_int(0)
+    args.cancel = ctypes.addressof(cancel)
+    lib = _compiled.load().lib
+    watch = lib is not None and threading.current_thread() is threading.main_thread()
+    if watch and lib.malinv_watch(ctypes.byref(cancel)) != 0:
+        watch = False
+    try:
+        status = int(entry(ctypes.byref(args)))
+    finally:
+        if watch:
+            lib.malinv_unwatch()
+    if status == _abi.CODE["CANCELLED"]:
+        ctypes.pythonapi.PyErr_CheckSignals()  # the signal's own handler raises here
+    return status
+
+
 def execute(
-    variant: str,
+    var: Variant,
     z0: np.ndarray,
     p: np.ndarray,
     c: np.ndarray,
@@ -307,11 +417,11 @@ def execute(
 
     Parameters
     ----------
-    variant
-        A name of :data:`malinv.dynamics._compiled.STEP_FUNCTIONS`.
+    var
+        The step (:func:`variant`).
     z0, p, c
         Per set: the initial augmented state (n_sets, 7 (1 + k)), parameters
-        (n_sets, 4) and constants (n_sets, N_CONST).
+        (n_sets, N_PARAM) and constants (n_sets, N_CONST).
     panel_offset
         (n_sets + 1,) set i owns panels ``panel_offset[i]:panel_offset[i + 1]``.
     panels
@@ -331,18 +441,12 @@ def execute(
     out, z_end
         Per-sample rows, and each set's augmented state after its last panel.
     """
-    names = [name for name, *_ in _compiled.STEP_FUNCTIONS]
-    fn_index = names.index(variant)
-    sens_variant = _compiled.STEP_FUNCTIONS[fn_index][2]
-    directions = model.SENS_VARIANTS[sens_variant] if sens_variant else ()
-    n_dir = len(directions)
-    ign_col = directions.index("ignition_time") if "ignition_time" in directions else -1
+    n_dir = var.n_dir
     loaded = _compiled.load()
-    if loaded.driver is None:
-        fn = loaded.functions[variant]
+    if loaded.run is None:
         rows, z_end, _ = _run_python(
-            fn, n_dir, z0, p, c, panel_offset, panels, sample_offset, sample_f, sample_df,
-            mode, ign_col, nozzle_z_m, control,
+            var.step_function(), n_dir, z0, p, c, panel_offset, panels, sample_offset, sample_f,
+            sample_df, mode, var.ign_col, nozzle_z_m, control,
         )  # fmt: skip
         if out is None:
             return rows, z_end
@@ -356,19 +460,36 @@ def execute(
         out = np.empty((len(fc), n_out))
     elif out.shape != (len(fc), n_out) or not out.flags.c_contiguous or out.dtype != float:
         raise ValueError("execute: out must be a C-contiguous float array of the output's shape")
+    if z0c.shape[1:] != (N_X * (1 + n_dir),) or pc.shape[1:] != (model.N_PARAM,):
+        raise ValueError("execute: z0 must be (n_sets, 7 (1 + k)) and p (n_sets, N_PARAM)")
     z_end = np.empty_like(z0c)
-    n_steps = ctypes.c_longlong(0)
-    ptr = pointer
-    status = loaded.driver(
-        fn_index, len(z0c), ptr(z0c), ptr(pc), ptr(cc), cc.shape[1], ptr(offsets[0]),
-        ptr(panc), ptr(offsets[1]), ptr(fc), ptr(dfc), 0 if mode == "xy" else 1, ign_col,
-        float(nozzle_z_m), float(control.max_turn_rad), int(control.max_steps), ptr(out),
-        ptr(z_end), ctypes.byref(n_steps),
-    )  # fmt: skip
-    if status == 1:
-        raise _not_finite()
-    if status == 2:
-        raise _too_many(control)
+    seeds = np.array([model.PARAM_NAMES.index(d) if d in model.PARAM_NAMES else -1
+                      for d in var.directions] or [-1], dtype=np.int32)  # fmt: skip
+    args = _abi.RunArgs(
+        step=var.step,
+        stand=_abi.LOOP_STANDS.index(var.stand) if var.step < 0 else -1,
+        n_dir=n_dir,
+        dir_param=seeds.ctypes.data,
+        n_sets=len(z0c),
+        n_const=cc.shape[1],
+        z0=z0c.ctypes.data,
+        p=pc.ctypes.data,
+        c=cc.ctypes.data,
+        panel_offset=offsets[0].ctypes.data,
+        panels=panc.ctypes.data,
+        sample_offset=offsets[1].ctypes.data,
+        sample_f=fc.ctypes.data,
+        sample_df=dfc.ctypes.data,
+        mode=0 if mode == "xy" else 1,
+        ign_col=var.ign_col,
+        nozzle_z=float(nozzle_z_m),
+        max_turn=float(control.max_turn_rad),
+        max_rate=float(control.max_rate_rad_s),
+        max_steps=int(control.max_steps),
+        out=out.ctypes.data,
+        z_end=z_end.ctypes.data,
+    )
+    status = call(loaded.run, args)
     if status:
-        raise ComputationError(f"the compiled model failed (driver status {status})")
+        raise failure(status, control)
     return out, z_end

@@ -124,6 +124,10 @@ class Missile:
         inertia of a CG offset).
     cg_offset_m
         (x', y') offset of the CG from the axis, m (static unbalance); default 0.
+    tilt_rad
+        (tilt_x, tilt_y): the rotation vector (tilt_x, tilt_y, 0) in body axes that
+        takes x'y'z' to the principal axes of inertia (dynamic unbalance), rad;
+        default 0.
     transverse_damping_n_m_s, roll_damping_n_m_s
         Viscous pivot damping about the transverse axes and about the axis, N m s.
     friction_torque_n_m
@@ -145,6 +149,7 @@ class Missile:
     static_moment_poly_n_m: tuple[float, ...] | None = None
     gravity_m_s2: float = units.STANDARD_GRAVITY_M_S2
     cg_offset_m: tuple[float, float] = (0.0, 0.0)
+    tilt_rad: tuple[float, float] = (0.0, 0.0)
     transverse_damping_n_m_s: float = 0.0
     roll_damping_n_m_s: float = 0.0
     friction_torque_n_m: float = 0.0
@@ -221,6 +226,17 @@ class Missile:
         coeffs.flags.writeable = False
         return knots, coeffs
 
+    def at_ignition(self) -> tuple[float, float, float, float]:
+        """Mass (kg), z' of the CG (m), and the central transverse and the roll inertia
+        (kg m^2) at ignition (table time 0, right-continuous): what turns a balancing
+        machine's unbalance into a CG offset and a tilt."""
+        knots, coeffs = self.segments()
+        row = coeffs[int(np.searchsorted(knots, 0.0, side="right"))]
+        weight, static, roll, trans = row[2], row[4], row[7], row[9]
+        mass = weight / self.gravity_m_s2
+        cg_z = static / weight
+        return mass, cg_z, trans - mass * cg_z * cg_z, roll
+
     def with_options(self, **changes: object) -> Missile:
         """A copy with some fields changed, e.g. ``cg_offset_m=(0.001, 0.0)``."""
         return replace(self, **changes)
@@ -279,7 +295,18 @@ SCHEMA: dict = {
         "static_moment": ("polynomial", "unit", "time_unit"),
     },
     "environment": {"gravity": _Q},
-    "unbalance": {"cg_offset_x": _Q, "cg_offset_y": _Q},
+    "unbalance": {
+        "cg_offset_x": _Q,
+        "cg_offset_y": _Q,
+        "tilt_x": _Q,
+        "tilt_y": _Q,
+        "static_x": _Q,
+        "static_y": _Q,
+        "couple_x": _Q,
+        "couple_y": _Q,
+        "static": {"value": None, "unit": None, "angle": _Q},
+        "couple": {"value": None, "unit": None, "angle": _Q},
+    },
     "pivot": {
         "transverse_damping": _Q,
         "roll_damping": _Q,
@@ -483,12 +510,8 @@ def parse_missile(text: str, source: str = "<string>", base_dir: Path | None = N
     gravity = r.quantity(
         "environment.gravity", units.ACCELERATION, units.STANDARD_GRAVITY_M_S2, positive=True
     )
-    offset = (
-        r.quantity("unbalance.cg_offset_x", units.LENGTH, 0.0),
-        r.quantity("unbalance.cg_offset_y", units.LENGTH, 0.0),
-    )
     description = data.get("description", "")
-    return Missile(
+    missile = Missile(
         name=name,
         description=description if isinstance(description, str) else "",
         nozzle_z_m=nozzle_z,
@@ -502,7 +525,6 @@ def parse_missile(text: str, source: str = "<string>", base_dir: Path | None = N
         transverse_inertia_kg_m2=Table(t_mass, trans),
         static_moment_poly_n_m=static_poly,
         gravity_m_s2=gravity,
-        cg_offset_m=offset,
         transverse_damping_n_m_s=r.quantity(
             "pivot.transverse_damping", units.ROTARY_DAMPING, 0.0, nonnegative=True
         ),
@@ -517,6 +539,101 @@ def parse_missile(text: str, source: str = "<string>", base_dir: Path | None = N
         ),
         source=source,
     )
+    return _with_unbalance(missile, r)
+
+
+# The [unbalance] table: each quantity by one of its three forms (CONVENTIONS names,
+# a balancing machine's Cartesian components, ISO 21940 magnitude and angle).
+UNBALANCE_FORMS = {
+    "static": (("cg_offset_x", "cg_offset_y"), ("static_x", "static_y"), ("static",)),
+    "couple": (("tilt_x", "tilt_y"), ("couple_x", "couple_y"), ("couple",)),
+}
+
+
+def _form(r: _Reader, node: dict, kind: str) -> int | None:
+    """Which form of the static or couple unbalance the table uses (None: none);
+    naming the same quantity in two forms is an error."""
+    used = [k for k, keys in enumerate(UNBALANCE_FORMS[kind]) if any(key in node for key in keys)]
+    if len(used) > 1:
+        first, second = (UNBALANCE_FORMS[kind][k][0] for k in used[:2])
+        raise r.fail(
+            f"unbalance.{second}",
+            f"gives the {kind} unbalance again (unbalance.{first} gives it already): use one "
+            "of its forms",
+        )
+    return used[0] if used else None
+
+
+def _balancer(r: _Reader, kind: str, form: int, dimension: tuple[int, int, int]) -> np.ndarray:
+    """A balancing machine's unbalance vector (SI) from its Cartesian or polar form."""
+    if form == 1:
+        keys = UNBALANCE_FORMS[kind][1]
+        return np.array([r.quantity(f"unbalance.{k}", dimension, 0.0) for k in keys])
+    where = f"unbalance.{kind}"
+    size = r.quantity(where, dimension, nonnegative=True)
+    if r.get(f"{where}.angle", required=False) is None:
+        raise r.fail(f"{where}.angle", "missing field (the angle from x' toward y')")
+    angle = r.quantity(f"{where}.angle", units.ANGLE)
+    return size * np.array([math.cos(angle), math.sin(angle)])
+
+
+def _with_unbalance(missile: Missile, r: _Reader) -> Missile:
+    """The missile with the file's ``[unbalance]`` (docs/missile-format.md)."""
+    node = r.get("unbalance", required=False)
+    if node is None:
+        return missile
+    if not isinstance(node, dict):
+        raise r.fail("unbalance", "expected a table")
+    mass, _, central, roll = missile.at_ignition()
+    offset, tilt = (0.0, 0.0), (0.0, 0.0)
+    static = _form(r, node, "static")
+    if static == 0:
+        offset = (
+            r.quantity("unbalance.cg_offset_x", units.LENGTH, 0.0),
+            r.quantity("unbalance.cg_offset_y", units.LENGTH, 0.0),
+        )
+    elif static is not None:
+        u = _balancer(r, "static", static, units.MASS_LENGTH) / mass  # U = m e
+        offset = (float(u[0]), float(u[1]))
+    couple = _form(r, node, "couple")
+    if couple == 0:
+        tilt = (
+            r.quantity("unbalance.tilt_x", units.ANGLE, 0.0),
+            r.quantity("unbalance.tilt_y", units.ANGLE, 0.0),
+        )
+    elif couple is not None:
+        u = _balancer(r, "couple", couple, units.INERTIA)
+        tilt = couple_to_tilt(
+            u, central - roll, r, f"unbalance.{UNBALANCE_FORMS['couple'][couple][0]}"
+        )
+    return replace(missile, cg_offset_m=offset, tilt_rad=tilt)
+
+
+def couple_to_tilt(
+    couple: np.ndarray, inertia_gap: float, r: _Reader | None = None, where: str = "couple"
+) -> tuple[float, float]:
+    """The tilt (rad) of a couple unbalance ``couple`` (kg m^2, the vector of its
+    unbalance in the correction plane nearer the nose).
+
+    The principal axes turned by the tilt t carry the products of inertia
+    ``(I_tc - I_r) sin(t) cos(t)`` toward ``z x t``, so the couple unbalance ``U`` gives
+    ``t = asin(2 |U| / (I_tc - I_r)) / 2`` about ``z x U`` turned back: ``(t_x, t_y) =
+    t (-U_y, U_x) / |U|`` (to first order ``U / (I_tc - I_r)``).
+    """
+    size = float(np.hypot(couple[0], couple[1]))
+    if size == 0.0:
+        return (0.0, 0.0)
+    ratio = 2.0 * size / inertia_gap if inertia_gap > 0 else math.inf
+    if not ratio <= 1.0:
+        problem = (
+            f"a couple unbalance of {size:g} kg m^2 cannot be (the central transverse inertia "
+            f"exceeds the roll inertia by only {inertia_gap:g} kg m^2)"
+        )
+        if r is None:
+            raise ValueError(problem)
+        raise r.fail(where, problem)
+    angle = 0.5 * math.asin(ratio)
+    return (float(-angle * couple[1] / size), float(angle * couple[0] / size))
 
 
 def read_eng(path: str | Path) -> Table:

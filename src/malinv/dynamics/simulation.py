@@ -1,8 +1,13 @@
 """Simulate a firing: the nozzle track and the state at sample times, with sensitivities.
 
 The numerical work is in :mod:`malinv.dynamics.integrator`; this module sets up a run (the
-missile's constants and segments, the initial state, the parameters), picks the
+missile's constants and segments, the start state, the parameters), picks the
 compiled variant and turns the driver's output into tracks, states and Jacobians.
+
+Every run starts at a time ``t0_s`` of the track's clock (the start state of
+:mod:`malinv.dynamics.start` is defined there) and is computed on a local clock that
+starts at zero, so that a clock offset, even Unix epoch time, changes nothing and
+loses no precision.
 """
 
 from __future__ import annotations
@@ -15,17 +20,28 @@ import numpy as np
 
 from .. import units
 from ..errors import InputError, finite
-from ..parameters import unit_of
-from . import _compiled, integrator, model
-from .integrator import DEFAULT_CONTROL, StepControl, nozzle_xy
+from ..parameters import TWO_PI, unit_of
+from . import integrator, model
+from .integrator import DEFAULT_CONTROL, StepControl, Variant, nozzle_xy
 from .missile import Missile, load_missile
+from .start import DEFAULT_START, check_start, start_states
 
 if TYPE_CHECKING:
     from ..io.track import Track
 
 UNIT_SYSTEMS = ("consistent", "report")
 REPORT_MOMENT_FACTOR = units.INCH_M / units.FOOT_M  # in-lb / slug-in^2 taken as rad/s^2
-TWO_PI = 2.0 * math.pi
+NAMES = model.SENS_NAMES  # alpha, phase, spin, ignition_time, thrust_scale, unbalance
+# The phase symmetry: turning every body-fixed vector (the malalignment, the CG offset,
+# the tilt) by beta about z' turns the track by beta, so
+#   d(X + iY)/d(phase) = i (X + iY) + e_y d/de_x - e_x d/de_y + t_y d/dt_x - t_x d/dt_y.
+# Each unbalance direction of that sum, and the component whose value multiplies it:
+PHASE_PARTNERS = (
+    ("cg_offset_x", "cg_offset_y", 1.0),
+    ("cg_offset_y", "cg_offset_x", -1.0),
+    ("tilt_x", "tilt_y", 1.0),
+    ("tilt_y", "tilt_x", -1.0),
+)
 
 
 def default_times(t_end_s: float = 1.2, rate_hz: float = 1000.0) -> np.ndarray:
@@ -36,11 +52,27 @@ def default_times(t_end_s: float = 1.2, rate_hz: float = 1000.0) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Setup:
-    """Everything about a run that is not a differentiated parameter."""
+    """Everything about a run that is not a differentiated parameter.
+
+    Attributes
+    ----------
+    missile
+        The missile (its ``[unbalance]`` gives the unbalance where a caller gives none).
+    units
+        ``"consistent"`` or ``"report"``.
+    inertia_rate_terms
+        Whether the report's dI/dt terms are on.
+    start
+        The start model (:data:`malinv.dynamics.start.START_MODELS`).
+    """
 
     missile: Missile
     units: str = "consistent"
     inertia_rate_terms: bool = False
+    start: str = DEFAULT_START
+
+    def __post_init__(self) -> None:
+        check_start(self.start, "setup")
 
     def constants(self) -> np.ndarray:
         """The model's constant vector ``c`` (see :mod:`malinv.dynamics.model`)."""
@@ -59,8 +91,6 @@ class Setup:
                 m.roll_damping_n_m_s,
                 m.friction_torque_n_m,
                 m.friction_rate_rad_s,
-                m.cg_offset_m[0],
-                m.cg_offset_m[1],
                 m.gravity_m_s2,
             ]
         )
@@ -69,32 +99,108 @@ class Setup:
         """The missile's knots and per-interval coefficients (:meth:`Missile.segments`)."""
         return self.missile.segments()
 
+    def unbalance(self) -> np.ndarray:
+        """The missile's known unbalance: cg_offset_x, cg_offset_y (m), tilt_x, tilt_y
+        (rad)."""
+        return np.array([*self.missile.cg_offset_m, *self.missile.tilt_rad], float)
+
+    @property
+    def undamped(self) -> bool:
+        """No pivot damping or friction."""
+        return model.undamped(self.constants())
+
     @property
     def ideal(self) -> bool:
-        """No pivot damping or friction and no CG offset (the smaller compiled model)."""
-        return model.is_ideal(self.constants())
+        """Undamped and, by its missile file, balanced: both symmetries of the template
+        scan hold (theory.md)."""
+        return self.undamped and not np.any(self.unbalance())
 
-    def variant(self, directions: tuple[str, ...] = ()) -> tuple[str, tuple[str, ...]]:
-        """The compiled step for these sensitivity ``directions``, and the directions
-        it integrates (the rest follow from symmetry, see :func:`nozzle_track`)."""
-        suffix = "_ideal" if self.ideal else ""
+    def variant(
+        self,
+        directions: tuple[str, ...] = (),
+        unbalance: np.ndarray | None = None,
+        symmetry: bool = True,
+    ) -> Variant:
+        """The compiled step for these sensitivity ``directions`` at this
+        ``unbalance`` ((4,), or (m, 4) for m sets; default the missile's), and the
+        directions it integrates.
+
+        With ``symmetry`` the phase is not integrated when the phase symmetry gives it
+        (:func:`sensitivity`); a balanced undamped stand uses the monolithic steps
+        (alpha and spin, or also the ignition time and thrust scale) where they cover
+        the directions.
+        """
+        unb = np.atleast_2d(self.unbalance() if unbalance is None else unbalance).astype(float)
+        wanted = [d for d in NAMES if d in directions]
+        unknown = set(directions) - set(NAMES)
+        if unknown:
+            raise ValueError(f"unknown sensitivity directions {sorted(unknown)}")
+        balanced = not np.any(unb) and not any(d in model.UNBALANCE for d in wanted)
+        stand = "general"
+        if self.undamped:
+            stand = "balanced" if balanced else "undamped"
+        if symmetry and "phase" in wanted and len(unb) == 1:
+            values = dict(zip(model.UNBALANCE, unb[0], strict=True))
+            partners = {d for d, other, _ in PHASE_PARTNERS if values[other] != 0.0}
+            if partners <= set(wanted):
+                wanted.remove("phase")
+        if stand == "balanced" and wanted:
+            for mono in (("alpha", "spin"), ("alpha", "spin", "ignition_time", "thrust_scale")):
+                if set(wanted) <= set(mono):
+                    wanted = list(mono)
+                    break
+        return integrator.variant(stand, tuple(wanted))
+
+    def start_of(
+        self, spin_rev_s: np.ndarray, unbalance: np.ndarray, directions: tuple[str, ...] = ()
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Start states of sets at spins (rev/s) and unbalance (m, 4), with their
+        sensitivities along ``directions``.
+
+        Returns ``z0`` (m, 7 (1 + k)), the state and S column-major, and whether each
+        start only turns about the vertical until ignition.
+        """
+        _, coeffs = self.segments()
+        unbalance_dirs = any(d in model.UNBALANCE for d in directions)
+        starts = start_states(
+            self.start, self.constants(), coeffs[0], spin_rev_s, unbalance, bool(directions),
+            unbalance_dirs,
+        )  # fmt: skip
         if not directions:
-            return "step" + suffix, ()
-        if self.ideal and set(directions) <= {"alpha", "phase", "spin"}:
-            return "sens2_ideal", model.SENS_VARIANTS["sens2"]
-        return "sens5" + suffix, model.SENS_VARIANTS["sens5"]
+            return starts.x0, starts.rotating
+        m = len(starts.x0)
+        sens = np.zeros((m, model.N_STATE, len(directions)))
+        for j, name in enumerate(directions):
+            if name == "spin":
+                sens[:, :, j] = starts.sens[:, :, 0]
+            elif name in model.UNBALANCE:
+                sens[:, :, j] = starts.sens[:, :, 1 + model.UNBALANCE.index(name)]
+        z0 = np.concatenate([starts.x0, sens.transpose(0, 2, 1).reshape(m, -1)], axis=1)
+        return z0, starts.rotating
 
 
 def step_params(
-    alpha: float, phase: float, ignition_time: float, thrust_scale: float
+    alpha: float,
+    phase: float,
+    ignition_time: float,
+    thrust_scale: float,
+    cg_offset_x: float = 0.0,
+    cg_offset_y: float = 0.0,
+    tilt_x: float = 0.0,
+    tilt_y: float = 0.0,
 ) -> np.ndarray:
-    """The model's differentiated parameters ``p`` (rad, rad, s, 1)."""
-    return np.array([alpha, phase, ignition_time, thrust_scale], dtype=float)
+    """The model's differentiated parameters ``p`` (rad, rad, s, 1, m, m, rad, rad)."""
+    return np.array(
+        [alpha, phase, ignition_time, thrust_scale, cg_offset_x, cg_offset_y, tilt_x, tilt_y],
+        dtype=float,
+    )
 
 
-def initial_state(spin_rev_s: float) -> np.ndarray:
-    """Hanging straight down, at rest but for the spin (rev/s)."""
-    return np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, TWO_PI * spin_rev_s])
+def params_of(values: dict[str, float], setup: Setup | None = None) -> np.ndarray:
+    """``p`` from parameter values by name (SI); an unbalance not given is the
+    missile's (``setup``), else zero."""
+    known = dict(zip(model.UNBALANCE, setup.unbalance() if setup else np.zeros(4), strict=True))
+    return np.array([values.get(n, known.get(n)) for n in model.PARAM_NAMES], dtype=float)
 
 
 def nutation(q: np.ndarray) -> np.ndarray:
@@ -123,11 +229,16 @@ class SimulationResult:
     missile
         The missile simulated.
     params
-        alpha (rad), phase (rad), spin (rev/s), ignition_time (s), thrust_scale.
+        alpha (rad), phase (rad), spin (rev/s), ignition_time (s), thrust_scale,
+        cg_offset_x, cg_offset_y (m), tilt_x, tilt_y (rad).
     units
         ``"consistent"`` or ``"report"``.
     inertia_rate_terms
         Whether the report's dI/dt terms were on.
+    start
+        The start model.
+    t0
+        The time of the start state, s (track clock).
     """
 
     t: np.ndarray
@@ -140,6 +251,8 @@ class SimulationResult:
     params: dict[str, float] = field(default_factory=dict)
     units: str = "consistent"
     inertia_rate_terms: bool = False
+    start: str = DEFAULT_START
+    t0: float = 0.0
 
     def nutation_rates(self) -> tuple[np.ndarray, np.ndarray]:
         """Nutation rate (rad/s) and acceleration (rad/s^2) at the samples.
@@ -148,10 +261,8 @@ class SimulationResult:
         the axis is exactly vertical (the rest state), the limits for motion starting
         from rest are returned.
         """
-        setup = Setup(self.missile, self.units, self.inertia_rate_terms)
-        pr = self.params
-        p = step_params(pr["alpha"], pr["phase"], pr["ignition_time"], pr["thrust_scale"])
-        x_dot = state_derivative(setup, self.state, self.t, p)
+        setup = Setup(self.missile, self.units, self.inertia_rate_terms, self.start)
+        x_dot = state_derivative(setup, self.state, self.t, params_of(self.params))
         return nutation_rates(self.state, x_dot)
 
     def thrust(self) -> np.ndarray:
@@ -254,6 +365,12 @@ def simulate(
     thrust_scale: float = 1.0,
     inertia_rate_terms: bool = False,
     control: StepControl | None = None,
+    cg_offset_x: float | None = None,
+    cg_offset_y: float | None = None,
+    tilt_x: float | None = None,
+    tilt_y: float | None = None,
+    start: str = DEFAULT_START,
+    t0: float = 0.0,
 ) -> SimulationResult:
     """Simulate a firing on the stand.
 
@@ -266,9 +383,9 @@ def simulate(
     phase
         Thrust phase: body clock angle of the malalignment moment, rad.
     spin
-        Initial spin rate, rev/s.
+        Spin rate at the start, rev/s (the whirl's rate about the vertical).
     t
-        Sample times, s (strictly increasing); default 0 to 1.2 s at 1 kHz.
+        Sample times, s (strictly increasing); default ``t0`` to ``t0 + 1.2`` s at 1 kHz.
     ignition_time
         Ignition on the track clock, s.
     units
@@ -281,6 +398,18 @@ def simulate(
     control
         Step control (:class:`malinv.dynamics.integrator.StepControl`; the default keeps the
         track within its stated tolerance).
+    cg_offset_x, cg_offset_y
+        The CG's offset from the axis along x', y' (static unbalance), m; default the
+        missile file's ``[unbalance]``.
+    tilt_x, tilt_y
+        The rotation vector (tilt_x, tilt_y, 0) in body axes that takes x'y'z' to the
+        principal axes of inertia (dynamic unbalance), rad; default the missile file's.
+    start
+        The start model: ``"whirl"``, ``"equilibrium"`` or ``"straight"``
+        (:mod:`malinv.dynamics.start`; all three coincide for a balanced missile).
+    t0
+        Time of the start state on the track clock, s; samples at or before it get the
+        start state.
 
     Returns
     -------
@@ -290,21 +419,29 @@ def simulate(
     ------
     ComputationError
         If the motion cannot be integrated (a state becomes non-finite, or it would
-        need more steps than the step control allows).
+        need more steps than the step control allows), or there is no steady whirl
+        at this spin and unbalance.
     """
     m = load_missile(missile)
-    setup = Setup(m, units, inertia_rate_terms)
-    names = ("alpha", "phase", "spin", "ignition_time", "thrust_scale")
-    values = [
-        finite("simulate", n, v)
-        for n, v in zip(names, (alpha, phase, spin, ignition_time, thrust_scale), strict=True)
-    ]
-    t_s = default_times() if t is None else np.asarray(t, float)
+    setup = Setup(m, units, inertia_rate_terms, check_start(start))
+    given = dict(zip(model.UNBALANCE, (cg_offset_x, cg_offset_y, tilt_x, tilt_y), strict=True))
+    known = dict(zip(model.UNBALANCE, setup.unbalance(), strict=True))
+    named = {
+        "alpha": alpha, "phase": phase, "spin": spin, "ignition_time": ignition_time,
+        "thrust_scale": thrust_scale,
+        **{k: known[k] if v is None else v for k, v in given.items()},
+    }  # fmt: skip
+    values = {name: finite("simulate", name, v) for name, v in named.items()}
+    t0 = finite("simulate", "t0", t0)
+    t_s = t0 + default_times() if t is None else np.asarray(t, float)
     if t_s.ndim != 1 or t_s.size == 0 or np.any(np.diff(t_s) <= 0) or not np.all(np.isfinite(t_s)):
         raise InputError("simulate", "t", "sample times must be finite and strictly increasing")
-    x0 = initial_state(values[2])
-    p = step_params(values[0], values[1], values[3], values[4])
-    states, _ = run(setup, x0, p, t_s, control)
+    p = params_of(values)
+    unbalance = p[4:8]
+    z0, rotating = setup.start_of(np.array([values["spin"]]), unbalance[None])
+    var = setup.variant((), unbalance)
+    rows, _ = _sets(setup, var, z0, p[None], rotating, t_s, t0, "state", control or DEFAULT_CONTROL)
+    states = rows[0]
     q = states[:, :4]
     xy = nozzle_xy(q, m.nozzle_z_m)
     return SimulationResult(
@@ -315,52 +452,75 @@ def simulate(
         spin=states[:, 6] / TWO_PI,
         state=states,
         missile=m,
-        params=dict(zip(names, values, strict=True)),
+        params={name: values[name] for name in NAMES},
         units=units,
         inertia_rate_terms=inertia_rate_terms,
+        start=start,
+        t0=t0,
     )
 
 
-def _spin_forward(
+def _turn(
     z: np.ndarray, dt: np.ndarray, n_dir: int, ign_col: int, moves_with_ignition: bool
 ) -> np.ndarray:
-    """A body spinning about the vertical, and nothing else, ``dt`` later (s).
+    """A body that only turns about the vertical, ``dt`` later (s).
 
     ``z`` (7 (1 + k),) is the state and its sensitivities (column-major); returns
-    (len(dt), 7 (1 + k)). On an ideal stand before ignition this is the exact motion:
-    the quaternion turns about z by ``omega dt / 2``. With ``moves_with_ignition`` the
-    end time is the ignition time, so d(dt)/d(ignition time) = 1.
+    (len(dt), 7 (1 + k)). For a start that is a rotation about the vertical (a whirl,
+    or a balanced missile hanging straight) on an undamped stand before ignition this
+    is the exact motion: ``q(dt) = q_z(w_Z dt) q``, the rates constant, with ``w_Z``
+    the inertial vertical component of the body's rate. With ``moves_with_ignition``
+    the end time is the ignition time, so d(dt)/d(ignition time) = 1.
     """
     n_x = model.N_STATE
     dt = np.atleast_1d(np.asarray(dt, float))
-    phi0 = math.atan2(z[3], z[0])
-    omega = z[6]
-    phi = phi0 + 0.5 * omega * dt
+    w, x, y, zq = z[:4]
+    omega = z[4:7]
+    row = np.array([2 * (x * zq - w * y), 2 * (y * zq + w * x), 1 - 2 * (x * x + y * y)])
+    w_z = float(row @ omega)
+    c, s = np.cos(0.5 * w_z * dt), np.sin(0.5 * w_z * dt)
     out = np.tile(z, (len(dt), 1))
-    out[:, 0], out[:, 3] = np.cos(phi), np.sin(phi)
+    out[:, 0], out[:, 1] = c * w - s * zq, c * x - s * y
+    out[:, 2], out[:, 3] = c * y + s * x, c * zq + s * w
     if n_dir:
         sens = z[n_x:].reshape(n_dir, n_x)  # direction-major rows of S^T
-        d_phi0 = -math.sin(phi0) * sens[:, 0] + math.cos(phi0) * sens[:, 3]
-        d_phi = d_phi0[None, :] + 0.5 * dt[:, None] * sens[None, :, 6]
+        dq, dw = sens[:, :4], sens[:, 4:7]
+        grad = np.array([
+            -2 * y * omega[0] + 2 * x * omega[1],
+            2 * zq * omega[0] + 2 * w * omega[1] - 4 * x * omega[2],
+            -2 * w * omega[0] + 2 * zq * omega[1] - 4 * y * omega[2],
+            2 * x * omega[0] + 2 * y * omega[1],
+        ])  # fmt: skip
+        d_wz = dq @ grad + dw @ row
+        d_phi = dt[:, None] * d_wz[None, :]
         if moves_with_ignition and ign_col >= 0:
-            d_phi[:, ign_col] += 0.5 * omega
+            d_phi[:, ign_col] += w_z
+        cc, ss = c[:, None], s[:, None]
+        d_angle = 0.5 * np.stack([-s * w - c * zq, -s * x - c * y, -s * y + c * x,
+                                  -s * zq + c * w], axis=-1)  # (k_t, 4)  # fmt: skip
         block = np.tile(sens, (len(dt), 1, 1))  # (k_t, n_dir, 7)
-        block[:, :, 0] = -np.sin(phi)[:, None] * d_phi
-        block[:, :, 3] = np.cos(phi)[:, None] * d_phi
+        turned = np.stack([
+            cc * dq[None, :, 0] - ss * dq[None, :, 3], cc * dq[None, :, 1] - ss * dq[None, :, 2],
+            cc * dq[None, :, 2] + ss * dq[None, :, 1], cc * dq[None, :, 3] + ss * dq[None, :, 0],
+        ], axis=-1)  # fmt: skip
+        block[:, :, :4] = turned + d_angle[:, None, :] * d_phi[:, :, None]
         out[:, n_x:] = block.reshape(len(dt), -1)
     return out
 
 
 def _pure_spin(z: np.ndarray) -> bool:
-    """Whether the state hangs straight with only its spin (q_x = q_y = w_x = w_y = 0)."""
-    return bool(z[1] == 0.0 and z[2] == 0.0 and z[4] == 0.0 and z[5] == 0.0)
+    """Whether the state, and every sensitivity of it, hangs straight with only its
+    spin (q_x = q_y = w_x = w_y = 0)."""
+    rows = z.reshape(-1, model.N_STATE)
+    return bool(np.all(rows[:, [1, 2, 4, 5]] == 0.0))
 
 
 def _sets(
     setup: Setup,
-    variant: str,
+    var: Variant,
     z0: np.ndarray,
     p: np.ndarray,
+    rotating: np.ndarray,
     t_s: np.ndarray,
     t0_s: float,
     mode: str,
@@ -369,37 +529,39 @@ def _sets(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Run several parameter sets from ``t0_s`` over the shared sample times ``t_s``.
 
-    ``z0`` (m, nz) and ``p`` (m, 4) hold each set's initial augmented state and
-    parameters. Samples at or before the start get the initial state. On an ideal
-    stand a set that only spins until a later ignition starts its integration at the
-    ignition, from the exact spinning state (no steps through a long wait). Returns
-    the driver's rows per set, (m, n, width), and each set's state at ``t_end_s``
-    (default: the last sample).
+    ``z0`` (m, nz) and ``p`` (m, N_PARAM) hold each set's start state (augmented along
+    the variant's directions) and parameters. Samples at or before the start get the
+    start state. On an undamped stand a set whose start only turns about the vertical
+    (``rotating``) until a later ignition starts its integration at the ignition, from
+    the exactly turned state (no steps through a long wait). Everything is computed
+    on a clock that starts at ``t0_s`` (no precision is lost at large clock values).
+    Returns the driver's rows per set, (m, n, width), and each set's state at
+    ``t_end_s`` (default: the last sample).
     """
     knots, coeffs = setup.segments()
     nozzle = setup.missile.nozzle_z_m
-    t_end = float(t_s[-1]) if t_end_s is None else float(t_end_s)
-    n_dir = z0.shape[1] // model.N_STATE - 1
-    directions = model.SENS_VARIANTS[_compiled.variant_of(variant)] if n_dir else ()
-    ign_col = directions.index("ignition_time") if "ignition_time" in directions else -1
-    ideal = setup.ideal
-    skip = np.array(
-        [ideal and p[i, 2] > t0_s and p[i, 2] < t_end and _pure_spin(z0[i]) for i in range(len(z0))]
-    )
+    t_loc = np.asarray(t_s, float) - t0_s
+    p = np.array(p, float, copy=True)
+    p[:, 2] -= t0_s
+    t_end = (float(t_loc[-1]) if len(t_loc) else 0.0) if t_end_s is None else t_end_s - t0_s
+    n_dir = var.n_dir
+    ign_col = var.ign_col
+    still = setup.undamped and float(knots[0]) >= 0.0  # nothing acts before ignition
+    skip = np.array([still and bool(rotating[i]) and 0.0 < p[i, 2] < t_end for i in range(len(z0))])
     keys = np.round(p[:, 2], 15) + np.where(skip, 0.0, np.inf)
     groups: dict[float, tuple] = {}
     starts = np.array(z0, float, copy=True)
     for i in range(len(z0)):
         if skip[i]:
-            starts[i] = _spin_forward(z0[i], p[i, 2] - t0_s, n_dir, ign_col, True)[0]
+            starts[i] = _turn(z0[i], p[i, 2], n_dir, ign_col, True)[0]
         key = float(keys[i])
         if key not in groups:
             t_ign = float(p[i, 2])
-            begin = t_ign if skip[i] else t0_s
+            begin = t_ign if skip[i] else 0.0
             panels = integrator.make_panels(
                 begin, t_end, t_ign, knots, coeffs, control.h_max_s, start_moves=bool(skip[i])
             )
-            index, frac, dfrac = integrator.locate(panels, t_s, begin)
+            index, frac, dfrac = integrator.locate(panels, t_loc, begin)
             later = index >= 0
             counts = np.bincount(index[later], minlength=len(panels.start_s))
             groups[key] = (panels, later, frac[later], dfrac[later], counts)
@@ -408,12 +570,12 @@ def _sets(
     sample_offset = np.concatenate([[0], np.cumsum(np.concatenate([q[4] for q in parts]))])
     consts = np.tile(setup.constants(), (len(z0), 1))
     width = (2 + 2 * n_dir) if mode == "xy" else model.N_STATE * (1 + n_dir)
-    single = len(z0) == 1 and (len(t_s) == 0 or not parts[0][1][0] or parts[0][1].all())
+    single = len(z0) == 1 and (len(t_loc) == 0 or not parts[0][1][0] or parts[0][1].all())
     # One set whose later samples form the tail of t_s: the driver writes into the result.
-    rows = np.empty((len(z0), len(t_s), width))
+    rows = np.empty((len(z0), len(t_loc), width))
     n_early = int((~parts[0][1]).sum()) if single else 0
     out, z_end = integrator.execute(
-        variant,
+        var,
         starts,
         p,
         consts,
@@ -432,11 +594,11 @@ def _sets(
         rows[later] = out  # row-major: set by set, sample by sample, as the driver wrote them
     early = ~later
     if early.any():
-        # Samples before the start: the initial state, or the exact spin up to ignition.
+        # Samples before the start: the start state, or the exact turn up to ignition.
         pieces = []
         for i in np.flatnonzero(early.any(axis=1)):
             if skip[i]:
-                pieces.append(_spin_forward(z0[i], t_s[early[i]] - t0_s, n_dir, ign_col, False))
+                pieces.append(_turn(z0[i], t_loc[early[i]], n_dir, ign_col, False))
             else:
                 pieces.append(np.repeat(z0[i][None], int(early[i].sum()), axis=0))
         zs = np.concatenate(pieces)
@@ -455,32 +617,39 @@ def run(
     control: StepControl | None = None,
     sens0: np.ndarray | None = None,
     t0_s: float = 0.0,
+    directions: tuple[str, ...] = NAMES,
 ) -> tuple[np.ndarray, np.ndarray | None]:
-    """States at the sample times ``t_s`` and, with ``sens0``, their sensitivities.
+    """States at the sample times ``t_s`` from any state ``x0`` at ``t0_s`` and, with
+    ``sens0``, their sensitivities.
 
     Parameters
     ----------
     setup, x0, p
-        The run, the state at ``t0_s`` (7,) and the step parameters (4,).
+        The run, the state at ``t0_s`` (7,) and the step parameters (N_PARAM,).
     t_s
         Sample times, s, increasing; those at or before ``t0_s`` get ``x0``.
     sens0
-        (7, 5): d x0 / d(alpha, phase, spin, ignition_time, thrust_scale).
+        (7, k): d x0 / d(directions).
+    directions
+        The sensitivity directions (default all of ``model.SENS_NAMES``), every one
+        integrated.
 
     Returns
     -------
     states, sens
-        (n, 7), and (n, 7, 5) or None: the exact derivatives of the interpolated
+        (n, 7), and (n, 7, k) or None: the exact derivatives of the interpolated
         discrete solution (including the motion of the panels with the ignition time).
     """
     control = control or DEFAULT_CONTROL
-    variant, directions = setup.variant(model.SENS_NAMES if sens0 is not None else ())
-    if sens0 is not None and len(directions) != model.N_SENS:
-        variant = "sens5" + ("_ideal" if setup.ideal else "")
+    p = np.asarray(p, float)
+    dirs = tuple(directions) if sens0 is not None else ()
+    var = setup.variant(dirs, p[4:8], symmetry=False)
+    if var.directions != dirs:  # a monolithic step integrates more: take the loop
+        var = integrator.variant("undamped" if var.stand == "balanced" else var.stand, dirs)
     z0 = np.asarray(x0, float) if sens0 is None else np.concatenate([x0, sens0.ravel(order="F")])
-    rows, _ = _sets(
-        setup, variant, z0[None], np.asarray(p, float)[None], t_s, t0_s, "state", control
-    )
+    rotating = np.array([not np.any(p[4:8]) and not any(d in model.UNBALANCE for d in dirs)
+                         and _pure_spin(z0)])  # fmt: skip
+    rows, _ = _sets(setup, var, z0[None], p[None], rotating, t_s, t0_s, "state", control)
     rows = rows[0]
     if sens0 is None:
         return rows, None
@@ -507,10 +676,10 @@ def advance(
         The run (missile, units, options).
     z0
         (m, 7) states, or (m, 7 (1 + k)) states with their sensitivity matrices
-        (column-major, along the k directions of :meth:`Setup.variant`).
+        (column-major, along ``directions``, every one integrated).
     p
-        (m, 4) step parameters: alpha (rad), phase (rad), ignition time (s),
-        thrust scale.
+        (m, N_PARAM) step parameters: alpha (rad), phase (rad), ignition time (s),
+        thrust scale, cg_offset_x, cg_offset_y (m), tilt_x, tilt_y (rad).
     t0_s, t1_s
         Start and end, s, on the track clock (``t1_s >= t0_s``).
     directions
@@ -522,13 +691,20 @@ def advance(
         The states (and sensitivities) at ``t1_s``, shaped like ``z0``.
     """
     control = control or DEFAULT_CONTROL
-    variant, _ = setup.variant(directions)
     z0 = np.atleast_2d(np.asarray(z0, float))
     p = np.atleast_2d(np.asarray(p, float))
     if t1_s <= t0_s:
         return z0.copy()
+    dirs = tuple(directions)
+    var = setup.variant(dirs, p[:, 4:8], symmetry=False)
+    if var.directions != dirs:
+        var = integrator.variant("undamped" if var.stand == "balanced" else var.stand, dirs)
+    balanced = ~np.any(p[:, 4:8] != 0.0, axis=1)
+    unbalance_dirs = any(d in model.UNBALANCE for d in dirs)
+    rotating = np.array([bool(b) and not unbalance_dirs and _pure_spin(z) for b, z in
+                         zip(balanced, z0, strict=True)])  # fmt: skip
     empty = np.zeros(0)
-    _, z_end = _sets(setup, variant, z0, p, empty, t0_s, "state", control, t_end_s=t1_s)
+    _, z_end = _sets(setup, var, z0, p, rotating, empty, t0_s, "state", control, t_end_s=t1_s)
     return z_end
 
 
@@ -536,13 +712,18 @@ def state_derivative(
     setup: Setup, states: np.ndarray, t_s: np.ndarray, p: np.ndarray
 ) -> np.ndarray:
     """Model right-hand side at each sample, (n, 7); right-continuous at knots."""
+    from . import _abi, _compiled
+
     knots, coeffs = setup.segments()
-    segment = coeffs[np.searchsorted(knots, t_s - p[2], side="right")]
+    p = np.asarray(p, float)
+    tau = np.asarray(t_s, float) - p[2]  # table time, exact on any clock
+    segment = coeffs[np.searchsorted(knots, tau, side="right")]
     data = np.hstack([np.zeros((len(t_s), 4)), segment]).T
-    c = setup.constants()
-    name = "rhs_ideal" if model.is_ideal(c) else "rhs"
-    rhs = _compiled.load().functions[name].map(len(t_s))
-    return rhs(states.T, t_s[None, :], p, c, data).full().T
+    stand = setup.variant((), p[4:8]).stand
+    local = p.copy()
+    local[2] = 0.0
+    rhs = _compiled.load().functions[dict((s, n) for n, s in _abi.RHS)[stand]].map(len(t_s))
+    return rhs(states.T, tau[None, :], local, setup.constants(), data).full().T
 
 
 def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -589,116 +770,86 @@ def nozzle_rows(
     t_s: np.ndarray,
     directions: tuple[str, ...] = (),
     control: StepControl | None = None,
+    t0_s: float = 0.0,
 ) -> tuple[np.ndarray, tuple[str, ...]]:
     """The driver's rows for one firing: X, Y (m) and their sensitivities.
 
     Parameters
     ----------
     values
-        alpha, phase (rad), spin (rev/s), ignition_time (s), thrust_scale.
+        alpha, phase (rad), spin (rev/s), ignition_time (s), thrust_scale, and
+        cg_offset_x, cg_offset_y (m), tilt_x, tilt_y (rad) (each default the
+        missile's).
     directions
         Sensitivity directions wanted (names of ``model.SENS_NAMES``).
+    t0_s
+        Time of the start state (``Setup.start``), s on the track clock.
 
     Returns
     -------
     rows, integrated
         (n, 2 + 2 k): X, Y, then dX along the ``integrated`` directions, then dY
-        along them. ``integrated`` may lack the phase: on an ideal stand it follows
-        from symmetry, d(X, Y)/d(phase) = (-Y, X).
+        along them. ``integrated`` may lack the phase: it follows from the phase
+        symmetry (:func:`sensitivity`).
     """
     control = control or DEFAULT_CONTROL
-    variant, integrated = setup.variant(tuple(directions))
-    x0 = initial_state(values["spin"])
-    z0 = x0
-    if integrated:
-        sens0 = np.zeros((model.N_STATE, len(integrated)))
-        sens0[6, integrated.index("spin")] = TWO_PI
-        z0 = np.concatenate([x0, sens0.ravel(order="F")])
-    v = values
-    p = step_params(v["alpha"], v["phase"], v["ignition_time"], v["thrust_scale"])
-    rows, _ = _sets(setup, variant, z0[None], p[None], np.asarray(t_s, float), 0.0, "xy", control)
-    return rows[0], integrated
+    p = params_of(values, setup)
+    var = setup.variant(tuple(directions), p[4:8])
+    z0, rotating = setup.start_of(np.array([values["spin"]]), p[None, 4:8], var.directions)
+    rows, _ = _sets(setup, var, z0, p[None], rotating, np.asarray(t_s, float), t0_s, "xy", control)
+    return rows[0], var.directions
 
 
-def nozzle_track(
-    setup: Setup,
-    alpha: float,
-    phase: float,
-    spin: float,
-    t_s: np.ndarray,
-    ignition_time: float = 0.0,
-    thrust_scale: float = 1.0,
-    jacobian: bool | tuple[str, ...] = False,
-    control: StepControl | None = None,
-) -> tuple[np.ndarray, np.ndarray | None]:
-    """Nozzle X, Y (m) at ``t_s`` and, optionally, their exact sensitivities.
+def sensitivity(
+    rows: np.ndarray,
+    integrated: tuple[str, ...],
+    name: str,
+    values: dict[str, float] | None = None,
+) -> np.ndarray:
+    """d(X, Y)/d(name), (n, 2), from :func:`nozzle_rows`' output.
 
-    Parameters
-    ----------
-    setup
-        Missile and model options.
-    alpha, phase
-        Malalignment angle and thrust phase, rad.
-    spin
-        Initial spin, rev/s.
-    t_s
-        Sample times, s, increasing.
-    ignition_time
-        s on the track clock.
-    thrust_scale
-        Factor on the thrust curve.
-    jacobian
-        Sensitivity directions, a tuple of names from ``alpha``, ``phase``, ``spin``,
-        ``ignition_time``, ``thrust_scale`` (``True``: all five), propagated through
-        the integrator as the derivative of the discrete solution (see
-        :func:`nozzle_rows` for the phase on an ideal stand).
-    control
-        Step control (default :data:`malinv.dynamics.integrator.DEFAULT_CONTROL`).
-
-    Returns
-    -------
-    xy
-        (n, 2), m.
-    jac
-        (n, 2, k) in m per (rad, rad, rev/s, s, 1), columns in the order asked, or
-        None.
+    The phase, when not integrated, comes from the phase symmetry (turning the
+    malalignment, the CG offset and the tilt together by beta turns the track by
+    beta): ``(-Y, X) + e_y d/de_x - e_x d/de_y + t_y d/dt_x - t_x d/dt_y`` at the
+    unbalance of ``values`` (SI; missing entries zero).
     """
-    wanted = model.SENS_NAMES if jacobian is True else tuple(jacobian or ())
-    values = {
-        "alpha": alpha, "phase": phase, "spin": spin, "ignition_time": ignition_time,
-        "thrust_scale": thrust_scale,
-    }  # fmt: skip
-    rows, integrated = nozzle_rows(setup, values, t_s, wanted, control)
-    xy = rows[:, :2]
-    if not wanted:
-        return xy, None
-    jac = np.empty((len(rows), 2, len(wanted)))
-    for j, name in enumerate(wanted):
-        jac[:, :, j] = sensitivity(rows, integrated, name)
-    return xy, jac
-
-
-def sensitivity(rows: np.ndarray, integrated: tuple[str, ...], name: str) -> np.ndarray:
-    """d(X, Y)/d(name), (n, 2), from :func:`nozzle_rows`' output."""
     k = len(integrated)
-    if name in integrated:
-        d = integrated.index(name)
+
+    def column(n: str) -> np.ndarray:
+        d = integrated.index(n)
         return np.stack([rows[:, 2 + d], rows[:, 2 + k + d]], axis=1)
-    return np.stack([-rows[:, 1], rows[:, 0]], axis=1)  # phase on an ideal stand
+
+    if name in integrated:
+        return column(name)
+    if name != "phase":
+        raise ValueError(f"{name!r} was not integrated")
+    out = np.stack([-rows[:, 1], rows[:, 0]], axis=1)
+    for direction, other, sign in PHASE_PARTNERS:
+        coefficient = sign * float((values or {}).get(other, 0.0))
+        if coefficient != 0.0:
+            out = out + coefficient * column(direction)
+    return out
 
 
 def nozzle_tracks(
-    setup: Setup, params: np.ndarray, t_s: np.ndarray, control: StepControl | None = None
+    setup: Setup,
+    params: np.ndarray,
+    t_s: np.ndarray,
+    control: StepControl | None = None,
+    t0_s: float = 0.0,
 ) -> np.ndarray:
     """Nozzle tracks for many parameter sets in one compiled call.
 
     Parameters
     ----------
     params
-        (m, 5): alpha (rad), phase (rad), spin (rev/s), ignition time (s), thrust
-        scale per set.
+        (m, 5) or (m, 9): alpha (rad), phase (rad), spin (rev/s), ignition time (s),
+        thrust scale per set, then cg_offset_x, cg_offset_y (m), tilt_x, tilt_y (rad)
+        (with five columns, the missile's unbalance).
     t_s
         Shared sample times, s.
+    t0_s
+        Time of the start states, s.
 
     Returns
     -------
@@ -707,10 +858,11 @@ def nozzle_tracks(
     """
     control = control or DEFAULT_CONTROL
     params = np.atleast_2d(np.asarray(params, float))
-    variant, _ = setup.variant()
-    z0 = np.zeros((len(params), model.N_STATE))
-    z0[:, 0] = 1.0
-    z0[:, 6] = TWO_PI * params[:, 2]
-    p = params[:, [0, 1, 3, 4]]
-    rows, _ = _sets(setup, variant, z0, p, np.asarray(t_s, float), 0.0, "xy", control)
+    if params.shape[1] == 5:
+        params = np.hstack([params, np.tile(setup.unbalance(), (len(params), 1))])
+    p = params[:, [0, 1, 3, 4, 5, 6, 7, 8]]
+    unbalance = p[:, 4:8]
+    var = setup.variant((), unbalance)
+    z0, rotating = setup.start_of(params[:, 2], unbalance)
+    rows, _ = _sets(setup, var, z0, p, rotating, np.asarray(t_s, float), t0_s, "xy", control)
     return rows

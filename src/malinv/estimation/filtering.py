@@ -214,6 +214,12 @@ def nis_band(n_updates: int, dim: int = 2, level: float = 0.95) -> tuple[float, 
 
 def _check_free(problem) -> None:
     free = set(problem.free)
+    unbalance = [n for n in problem.free if n in ukf.UNBALANCE]
+    if unbalance:
+        raise InputError(
+            "filter", "free", f"the filter does not estimate the unbalance yet "
+            f"({', '.join(unbalance)}): fix it (the missile file's [unbalance]), or use malinv fit",
+        )  # fmt: skip
     if ("alpha" in free) != ("phase" in free):
         raise InputError(
             "filter", "free", "the filter estimates alpha and phase together (as alpha cos "

@@ -4,12 +4,12 @@ The state is the attitude as an error rotation about a reference quaternion (a
 rotation vector in the body frame, so no 4-vector sits in the covariance), the body
 rates, the malalignment as ``a = alpha cos(phase)``, ``b = alpha sin(phase)`` (no phase
 wrap, no singularity at alpha = 0) and the optional free parameters (ignition time,
-thrust scale, offsets). Each step is filterpy's ``UnscentedKalmanFilter`` with
-``MerweScaledSigmaPoints``: predict (every sigma point advanced by the stepping model
-across any thrust and mass knots, the errors taken about the propagated central
-point), update with the nozzle X, Y, then the mean attitude error folded into the
-reference and zeroed. P is symmetrised every step and a process-noise floor keeps it
-positive definite.
+thrust scale, offsets, the four unbalance parameters). Each step is filterpy's
+``UnscentedKalmanFilter`` with ``MerweScaledSigmaPoints``: predict (every sigma point
+advanced by the stepping model across any thrust and mass knots, the errors taken
+about the propagated central point), update with the nozzle X, Y, then the mean
+attitude error folded into the reference and zeroed. P is symmetrised every step and
+a process-noise floor keeps it positive definite.
 
 Two implementations, held equal by the tests: :func:`run_fast`, the whole loop in the
 compiled driver (``malinv_ukf`` in ``_driver.c``), and :func:`run_filterpy`, stock
@@ -19,22 +19,24 @@ without a C compiler).
 
 from __future__ import annotations
 
-import ctypes
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..dynamics import _compiled
+from ..dynamics import _abi, _compiled, integrator
 from ..dynamics.integrator import DEFAULT_CONTROL, StepControl
-from ..dynamics.integrator import pointer as ptr
 from ..dynamics.simulation import Setup, advance
 from ..errors import ComputationError
 
 ATTITUDE = ("e_x", "e_y", "e_z")
 RATES = ("w_x", "w_y", "w_z")
-EXTRAS = ("ignition_time", "thrust_scale", "offset_x", "offset_y")
+EXTRAS = _abi.UKF_EXTRAS  # ignition_time, thrust_scale, offset_x, offset_y, unbalance
+UNBALANCE = EXTRAS[4:]
 N_CORE = 8  # attitude error, rates, a, b
+# Panels the filter may need between two samples: a gap of more (a clock that jumps by
+# hours) is refused rather than integrated.
+MAX_PANELS_PER_GAP = 10_000_000
 
 
 @dataclass(frozen=True)
@@ -49,12 +51,21 @@ class Layout:
         stand whose roll rate changes, so that the filter still estimates where it
         started).
     fixed
-        Values (SI) of ``ignition_time, thrust_scale, offset_x, offset_y`` when not
-        states.
+        Values (SI) of the :data:`EXTRAS` (``ignition_time, thrust_scale, offset_x,
+        offset_y, cg_offset_x, cg_offset_y, tilt_x, tilt_y``) when not states; four
+        values (no unbalance) are taken as a balanced missile.
     """
 
     extras: tuple[str, ...]
-    fixed: tuple[float, float, float, float]
+    fixed: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        fixed = tuple(float(v) for v in self.fixed)
+        if len(fixed) == 4:
+            fixed += (0.0,) * len(UNBALANCE)
+        if len(fixed) != len(EXTRAS):
+            raise ValueError(f"ukf.Layout: fixed needs {len(EXTRAS)} values")
+        object.__setattr__(self, "fixed", fixed)
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -71,23 +82,32 @@ class Layout:
         return self.names.index(name)
 
     def codes(self) -> np.ndarray:
-        """The driver's layout: state indices of a, b and each extra (-1 if fixed)."""
+        """The driver's layout: state indices of a, b and each of :data:`EXTRAS` (-1 if
+        fixed)."""
         idx = [6, 7] + [self.index(e) if e in self.extras else -1 for e in EXTRAS]
         return np.array(idx, dtype=np.int32)
 
+    def value(self, s: np.ndarray, name: str) -> float:
+        """The value (SI) of extra ``name`` in state ``s``: a state, or fixed."""
+        if name in self.extras:
+            return float(s[self.index(name)])
+        return self.fixed[EXTRAS.index(name)]
+
     def params(self, s: np.ndarray) -> np.ndarray:
-        """Step parameters (alpha, phase, ignition time, thrust scale) of state ``s``."""
+        """Step parameters (alpha, phase, ignition time, thrust scale, unbalance) of
+        state ``s``."""
         a, b = s[6], s[7]
-        value = dict(zip(EXTRAS, self.fixed, strict=True))
-        value.update({e: s[self.index(e)] for e in self.extras if e in EXTRAS})
-        return np.array([math.hypot(a, b), math.atan2(b, a), value["ignition_time"],
-                         value["thrust_scale"]])  # fmt: skip
+        rest = [self.value(s, n) for n in ("ignition_time", "thrust_scale", *UNBALANCE)]
+        return np.array([math.hypot(a, b), math.atan2(b, a), *rest])
+
+    def unbalanced(self) -> bool:
+        """Whether the unbalance is in the state or fixed at a nonzero value."""
+        fixed = dict(zip(EXTRAS, self.fixed, strict=True))
+        return any(n in self.extras or fixed[n] != 0.0 for n in UNBALANCE)
 
     def offsets(self, s: np.ndarray) -> tuple[float, float]:
         """Track offsets (m) of state ``s``."""
-        ox = s[self.index("offset_x")] if "offset_x" in self.extras else self.fixed[2]
-        oy = s[self.index("offset_y")] if "offset_y" in self.extras else self.fixed[3]
-        return float(ox), float(oy)
+        return self.value(s, "offset_x"), self.value(s, "offset_y")
 
 
 @dataclass(frozen=True)
@@ -190,11 +210,16 @@ def _check(t: np.ndarray, meas: np.ndarray, x0: np.ndarray, P0: np.ndarray) -> N
 
 
 def _failure(status: int, t: float) -> ComputationError:
+    code = _abi.CODE
     what = {
-        1: "the state or its covariance is no longer finite",
-        2: "the motion needs too many integration steps",
-        5: "the covariance lost positive definiteness",
-        6: "the innovation covariance is singular",
+        code["NOT_FINITE"]: "the state or its covariance is no longer finite",
+        code["TOO_MANY_STEPS"]: "the motion needs too many integration steps",
+        code["NOT_POSITIVE_DEFINITE"]: "the covariance lost positive definiteness",
+        code["SINGULAR_INNOVATION"]: "the innovation covariance is singular",
+        code["TOO_FAST"]: "the body turned faster than the step control allows",
+        code["TOO_MANY_PANELS"]: "a gap between samples needs too many integration panels",
+        code["NO_MEMORY"]: "out of memory",
+        code["CANCELLED"]: "interrupted",
     }.get(status, f"the compiled filter failed (status {status})")
     return ComputationError(
         f"the filter failed at t = {t:.6g} s: {what} (the model cannot follow the log "
@@ -243,39 +268,62 @@ def run_fast(
     n, N = layout.n, len(t)
     t = np.ascontiguousarray(t, float)
     meas = np.ascontiguousarray(meas, float)
-    x0 = np.ascontiguousarray(x0, float)
+    x0 = np.array(x0, float)
     P0 = np.ascontiguousarray(P0, float)
     _check(t, meas, x0, P0)
     floor = np.ascontiguousarray(tuning.floor * np.diag(P0) if floor is None else floor, float)
+    # The compiled loop runs on a clock that starts at t_start (exact at any clock).
+    t_loc = t - t_start
+    fixed = np.array(layout.fixed, float)
+    fixed[0] -= t_start
+    ign = layout.index("ignition_time") if "ignition_time" in layout.extras else -1
+    if ign >= 0:
+        x0[ign] -= t_start
     knots, coeffs = setup.segments()
     knots = np.ascontiguousarray(knots, float)
     coeffs = np.ascontiguousarray(coeffs, float)
+    gap = max(float(t_loc[0]), float(np.max(np.diff(t_loc), initial=0.0)), 0.0)
+    max_panels = math.ceil(gap / control.h_max_s) + 2 * len(knots) + 4
+    if max_panels > MAX_PANELS_PER_GAP:
+        raise ComputationError(
+            f"the filter would integrate {gap:.6g} s between two samples "
+            f"({max_panels} panels, more than {MAX_PANELS_PER_GAP}): check the log's clock"
+        )
     out = {
         "x": np.empty((N, n)), "P": np.empty((N, n, n)), "innovation": np.empty((N, 2)),
         "S3": np.empty((N, 3)), "nis": np.empty(N),
     }  # fmt: skip
     x_end, P_end, q_end = np.empty(n), np.empty((n, n)), np.empty(4)
-    fail, n_steps = ctypes.c_int(0), ctypes.c_longlong(0)
-    variant, _ = setup.variant(())
-    names = [name for name, *_ in _compiled.STEP_FUNCTIONS]
-    status = loaded.ukf(
-        names.index(variant), n, N, ptr(t), ptr(meas), float(t_start), ptr(x0), ptr(P0),
-        ptr(np.ascontiguousarray(q0, float)), ptr(np.zeros((n, n))), ptr(floor),
-        ptr(np.ascontiguousarray(R, float)), ptr(layout.codes()),
-        ptr(np.array(layout.fixed, float)), ptr(np.ascontiguousarray(setup.constants())),
-        len(knots), ptr(knots), ptr(coeffs), float(control.h_max_s),
-        float(setup.missile.nozzle_z_m), float(control.max_turn_rad), int(control.max_steps),
-        ptr(np.array(tuning.ut(n), float)), ptr(out["x"]), ptr(out["P"]),
-        ptr(out["innovation"]), ptr(out["S3"]), ptr(out["nis"]), ptr(x_end), ptr(P_end),
-        ptr(q_end), ctypes.byref(fail), ctypes.byref(n_steps),
+    var = setup.variant((), np.full(4, 1.0 if layout.unbalanced() else 0.0))
+    inputs = {
+        "q_ref0": np.ascontiguousarray(q0, float), "q_rate": np.zeros((n, n)),
+        "R": np.ascontiguousarray(R, float), "layout": layout.codes(), "fixed": fixed,
+        "c": np.ascontiguousarray(setup.constants()), "ut": np.array(tuning.ut(n), float),
+    }  # fmt: skip
+    args = _abi.UkfArgs(
+        step=var.step, n=n, n_samples=N, n_knots=len(knots), t=t_loc.ctypes.data,
+        meas=meas.ctypes.data, t_start=0.0, x0=x0.ctypes.data, P0=P0.ctypes.data,
+        q_floor=floor.ctypes.data, knots=knots.ctypes.data, coeffs=coeffs.ctypes.data,
+        h_max=float(control.h_max_s), nozzle_z=float(setup.missile.nozzle_z_m),
+        max_turn=float(control.max_turn_rad), max_rate=float(control.max_rate_rad_s),
+        max_steps=int(control.max_steps), max_panels=max_panels,
+        x_hist=out["x"].ctypes.data, P_hist=out["P"].ctypes.data,
+        innov=out["innovation"].ctypes.data, S_hist=out["S3"].ctypes.data,
+        nis=out["nis"].ctypes.data, x_end=x_end.ctypes.data, P_end=P_end.ctypes.data,
+        q_end=q_end.ctypes.data,
+        **{name: a.ctypes.data for name, a in inputs.items()},
     )  # fmt: skip
+    status = integrator.call(loaded.ukf, args)
     if status:
-        raise _failure(status, float(t[min(fail.value, N - 1)]))
+        raise _failure(status, float(t[min(args.fail, N - 1)]))
+    if ign >= 0:
+        out["x"][:, ign] += t_start
+        x_end[ign] += t_start
     s3 = out["S3"]
     S = np.stack([np.stack([s3[:, 0], s3[:, 1]], -1), np.stack([s3[:, 1], s3[:, 2]], -1)], 1)
     return Pass(
         out["x"], out["P"], out["innovation"], S, out["nis"], x_end, P_end, q_end,
-        int(n_steps.value),
+        int(args.n_steps),
     )  # fmt: skip
 
 

@@ -62,7 +62,7 @@ TOP_H_MAX_S = 1e-4
 PENDULUM_SAMPLES_S = np.linspace(0.0, 1.5, 31)[1:]
 TOP_SAMPLES_S = np.linspace(0.0, 0.1, 51)[1:]
 
-ZERO_THRUST = np.zeros(4)  # (alpha, phase, ignition_time, thrust_scale): no thrust at all
+ZERO_THRUST = np.zeros(8)  # alpha, phase, ignition_time, thrust_scale, unbalance: no thrust
 PENDULUM_CASE = "Test 1: simple pendulum"
 TOP_CASE = "Test 2: spinning gyroscope"
 
