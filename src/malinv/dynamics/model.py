@@ -165,7 +165,9 @@ def tilt_axis(tilt_x: ca.SX, tilt_y: ca.SX) -> ca.SX:
     """
     s = tilt_x * tilt_x + tilt_y * tilt_y
     small = s < TILT_SERIES_RAD**2
-    angle = ca.sqrt(s)
+    # The functions only where they are used: at zero tilt their derivatives would be
+    # 0/0, and NaN survives a derivative's zero weight.
+    angle = ca.sqrt(ca.if_else(small, TILT_SERIES_RAD**2, s))
     cos_t = ca.if_else(small, _series(s, _COS), ca.cos(angle))
     sinc_t = ca.if_else(small, _series(s, _SINC), ca.sin(angle) / angle)
     return ca.vertcat(sinc_t * tilt_y, -sinc_t * tilt_x, cos_t)

@@ -16,7 +16,7 @@ import numpy as np
 from ..dynamics import model
 from ..dynamics.integrator import DEFAULT_CONTROL, StepControl
 from ..dynamics.missile import Missile
-from ..dynamics.simulation import Setup, nozzle_rows
+from ..dynamics.simulation import Setup, nozzle_rows, sensitivity
 from ..errors import ComputationError, InputError
 from ..io.track import Track
 from ..parameters import (
@@ -24,10 +24,13 @@ from ..parameters import (
     DEFAULT_VALUES,
     IGNITION_MARGIN_S,
     MAX_ALPHA_RAD,
+    MAX_CG_OFFSET_M,
     MAX_SPIN_REV_S,
+    MAX_TILT_RAD,
     THRUST_SCALE_RANGE,
     check_value,
     expand_names,
+    is_length,
 )
 
 
@@ -121,20 +124,16 @@ class TrackProblem:
         rows, integrated = self._rows(v, jacobian=True)
         r = self._residual(v, rows)
         n = self.n
-        k = len(integrated)
         jac = np.zeros((2 * n, len(self.free)), order="F")  # columns contiguous
         for j, name in enumerate(self.free):
             if name == "offset_x":
                 jac[:n, j] = 1.0
             elif name == "offset_y":
                 jac[n:, j] = 1.0
-            elif name in integrated:
-                d = integrated.index(name)
-                jac[:n, j] = rows[:, 2 + d]
-                jac[n:, j] = rows[:, 2 + k + d]
-            else:  # phase on an ideal stand: the track turns about the vertical
-                jac[:n, j] = -rows[:, 1]
-                jac[n:, j] = rows[:, 0]
+            else:  # the phase, if not integrated, from the phase symmetry
+                column = sensitivity(rows, integrated, name, v)
+                jac[:n, j] = column[:, 0]
+                jac[n:, j] = column[:, 1]
         del rows
         if not np.all(np.isfinite(jac)):
             raise FloatingPointError("model sensitivities are not finite")
@@ -142,9 +141,14 @@ class TrackProblem:
 
     def bounds(self, spin_range: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
         """Bounds of the free parameters: |alpha| <= 0.2 rad, the spin range, the
-        thrust scale range, the ignition within a second before the track to its end;
-        phase and offsets are unbounded."""
+        thrust scale range, the ignition within a second before the track to its end,
+        CG offsets within 5 cm and tilts within 0.05 rad; phase and offsets are
+        unbounded."""
         limits = {
+            "cg_offset_x": (-MAX_CG_OFFSET_M, MAX_CG_OFFSET_M),
+            "cg_offset_y": (-MAX_CG_OFFSET_M, MAX_CG_OFFSET_M),
+            "tilt_x": (-MAX_TILT_RAD, MAX_TILT_RAD),
+            "tilt_y": (-MAX_TILT_RAD, MAX_TILT_RAD),
             "alpha": (-MAX_ALPHA_RAD, MAX_ALPHA_RAD),
             "spin": spin_range,
             "thrust_scale": THRUST_SCALE_RANGE,
@@ -185,11 +189,15 @@ class TrackProblem:
 
 
 def resolve_parameters(
-    track: Track, free: tuple[str, ...] | list[str], fixed: dict[str, float] | None
+    track: Track,
+    free: tuple[str, ...] | list[str],
+    fixed: dict[str, float] | None,
+    known: dict[str, float] | None = None,
 ) -> tuple[list[str], dict[str, float]]:
     """The free parameter names (malinv's order) and every parameter's value (SI) from
-    a user's extra ``free`` names and ``fixed`` values (reporting units; offsets in
-    the track's length unit).
+    a user's extra ``free`` names and ``fixed`` values (reporting units; offsets and CG
+    offsets in the track's length unit). ``known`` (SI) replaces the defaults of the
+    parameters neither given: the missile file's unbalance.
 
     Raises
     ------
@@ -200,8 +208,8 @@ def resolve_parameters(
     fixed_si: dict[str, float] = {}
     for key, value in (fixed or {}).items():
         for name in expand_names([key], "fit", "fixed"):
-            number = check_value(name, value, "fit", f"fixed {name}")
-            fixed_si[name] = number * (track.length_factor if name.startswith("offset") else 1.0)
+            number = check_value(name, value, "fit", f"fixed {name}", track.length_factor)
+            fixed_si[name] = number * (track.length_factor if is_length(name) else 1.0)
     extra = expand_names(list(free), "fit", "free")
     both = [n for n in extra if n in fixed_si]
     if both:
@@ -212,6 +220,7 @@ def resolve_parameters(
     if not names:
         raise InputError("fit", "fixed", "every parameter is fixed: nothing to estimate")
     values = dict(DEFAULT_VALUES)
+    values.update(known or {})
     values.update(fixed_si)
     return names, values
 

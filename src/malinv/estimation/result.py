@@ -18,7 +18,7 @@ import numpy as np
 
 from ..dynamics.missile import Missile
 from ..io.track import Track
-from ..parameters import PARAMETERS, THRUST_ONLY, unit_of, wrap_phase
+from ..parameters import PARAMETERS, THRUST_ONLY, is_length, unit_of, wrap_phase
 from ..presentation.reports import fit_report
 from .detection import ConfidenceSet, Detection, SpinCandidate
 from .goodness import Goodness
@@ -385,7 +385,7 @@ def build_result(
     names = list(solve.names)
     unc = solve.uncertainty
     factor = track.length_factor
-    scales = np.array([1.0 / factor if n.startswith("offset") else 1.0 for n in names])
+    scales = np.array([1.0 / factor if is_length(n) else 1.0 for n in names])
     cov = unc.covariance * np.outer(scales, scales)
     cov_hac = None if unc.covariance_hac is None else unc.covariance_hac * np.outer(scales, scales)
     q = t_quantile(unc.dof)
@@ -393,7 +393,7 @@ def build_result(
     ambiguous = solve.confidence is not None and solve.confidence.ambiguous
     estimates: dict[str, Estimate] = {}
     for name in PARAMETERS:
-        scale = 1.0 / factor if name.startswith("offset") else 1.0
+        scale = 1.0 / factor if is_length(name) else 1.0
         value = solve.values[name] * scale
         unit = unit_of(name, track.length_unit)
         if name not in names:
