@@ -64,7 +64,7 @@ def assert_global(track, result, truth: dict, tolerance: float = 1e-6, **fit_arg
     assert cost <= at_truth.cost * (1 + tolerance), (truth, result, cost, at_truth.cost)
 
 
-def nozzle(setup, t, names=(), control=None, t0_s=0.0, **values):
+def nozzle(setup, t, names=(), control=None, t0_s=0.0, symmetry=True, **values):
     """Nozzle X, Y (m) at ``t`` and d(X, Y)/d(names), (n, 2, k) or None, through the
     estimators' own calls (``nozzle_rows`` and ``sensitivity``). Parameters default to
     alpha = phase = spin = ignition_time = 0, thrust_scale = 1 and the missile's
@@ -75,7 +75,8 @@ def nozzle(setup, t, names=(), control=None, t0_s=0.0, **values):
     full = {"alpha": 0.0, "phase": 0.0, "spin": 0.0, "ignition_time": 0.0, "thrust_scale": 1.0}
     full.update(zip(model.UNBALANCE, setup.unbalance(), strict=True))
     full.update(values)
-    rows, integrated = nozzle_rows(setup, full, np.asarray(t, float), tuple(names), control, t0_s)
+    t = np.asarray(t, float)
+    rows, integrated = nozzle_rows(setup, full, t, tuple(names), control, t0_s, symmetry)
     if not names:
         return rows[:, :2], None
     jac = np.stack([sensitivity(rows, integrated, n, full) for n in names], axis=-1)

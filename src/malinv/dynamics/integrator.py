@@ -412,6 +412,7 @@ def execute(
     nozzle_z_m: float,
     control: StepControl = DEFAULT_CONTROL,
     out: np.ndarray | None = None,
+    twin: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Run the driver over several parameter sets (C, or the Python twin).
 
@@ -435,6 +436,9 @@ def execute(
         first; ``"state"``: the state and its sensitivities, (n, 7 + 7 k), state-major.
     out
         A C-contiguous float array of that shape to write into (default: a new one).
+    twin
+        Run the Python twin even when the driver is compiled (the tests hold the two
+        equal).
 
     Returns
     -------
@@ -443,7 +447,7 @@ def execute(
     """
     n_dir = var.n_dir
     loaded = _compiled.load()
-    if loaded.run is None:
+    if loaded.run is None or twin:
         rows, z_end, _ = _run_python(
             var.step_function(), n_dir, z0, p, c, panel_offset, panels, sample_offset, sample_f,
             sample_df, mode, var.ign_col, nozzle_z_m, control,

@@ -526,6 +526,7 @@ def _sets(
     mode: str,
     control: StepControl,
     t_end_s: float | None = None,
+    twin: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Run several parameter sets from ``t0_s`` over the shared sample times ``t_s``.
 
@@ -536,7 +537,8 @@ def _sets(
     the exactly turned state (no steps through a long wait). Everything is computed
     on a clock that starts at ``t0_s`` (no precision is lost at large clock values).
     Returns the driver's rows per set, (m, n, width), and each set's state at
-    ``t_end_s`` (default: the last sample).
+    ``t_end_s`` (default: the last sample). With ``twin`` the driver's Python twin runs
+    (:func:`malinv.dynamics.integrator.execute`).
     """
     knots, coeffs = setup.segments()
     nozzle = setup.missile.nozzle_z_m
@@ -588,6 +590,7 @@ def _sets(
         nozzle,
         control,
         out=rows[0, n_early:] if single else None,
+        twin=twin,
     )
     later = np.stack([part[1] for part in parts])
     if not single:
@@ -771,6 +774,7 @@ def nozzle_rows(
     directions: tuple[str, ...] = (),
     control: StepControl | None = None,
     t0_s: float = 0.0,
+    symmetry: bool = True,
 ) -> tuple[np.ndarray, tuple[str, ...]]:
     """The driver's rows for one firing: X, Y (m) and their sensitivities.
 
@@ -784,6 +788,8 @@ def nozzle_rows(
         Sensitivity directions wanted (names of ``model.SENS_NAMES``).
     t0_s
         Time of the start state (``Setup.start``), s on the track clock.
+    symmetry
+        Take the phase from the phase symmetry where it can (default), or integrate it.
 
     Returns
     -------
@@ -794,7 +800,7 @@ def nozzle_rows(
     """
     control = control or DEFAULT_CONTROL
     p = params_of(values, setup)
-    var = setup.variant(tuple(directions), p[4:8])
+    var = setup.variant(tuple(directions), p[4:8], symmetry)
     z0, rotating = setup.start_of(np.array([values["spin"]]), p[None, 4:8], var.directions)
     rows, _ = _sets(setup, var, z0, p[None], rotating, np.asarray(t_s, float), t0_s, "xy", control)
     return rows[0], var.directions
