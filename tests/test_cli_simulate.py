@@ -158,6 +158,53 @@ def test_the_summary_is_the_runs_numbers_in_the_asked_unit():
         "spin": {"value": 4.0, "unit": "rev/s"},
         "ignition_time": {"value": 0.0, "unit": "s"},
         "thrust_scale": {"value": 1.05, "unit": "1"},
+        "cg_offset_x": {"value": 0.0, "unit": "in"},
+        "cg_offset_y": {"value": 0.0, "unit": "in"},
+        "tilt_x": {"value": 0.0, "unit": "rad"},
+        "tilt_y": {"value": 0.0, "unit": "rad"},
     }
+    assert inches["start"] == "straight"
     assert (inches["n_samples"], inches["t_end"], inches["missile"]) == (301, 0.6, "report-typical")
     assert inches["units"] == "consistent" and inches["inertia_rate_terms"] is False
+
+
+def test_simulate_takes_the_unbalance_and_the_start(tmp_path, capsys):
+    """--unbalance in the output's length unit and rad, over the missile file's values;
+    the header and the JSON summary record them, and the track is the API's."""
+    out = tmp_path / "u.csv"
+    args = ["simulate", "--alpha", "0.002", "--spin", "7", "--length-unit", "mm", "-o", str(out),
+            "--unbalance", "cg_offset_x=0.1,tilt_y=4e-5", "--start", "equilibrium",
+            "--json"]  # fmt: skip
+    assert main(args) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["parameters"]["cg_offset_x"] == {"value": pytest.approx(0.1), "unit": "mm"}
+    assert summary["parameters"]["tilt_y"] == {"value": 4e-5, "unit": "rad"}
+    assert (
+        summary["parameters"]["cg_offset_y"]["value"] == 0.0 and summary["start"] == "equilibrium"
+    )
+    header = out.read_text().splitlines()[1]  # the second comment line
+    assert "cg_offset_x=0.1" in header and "start=equilibrium" in header
+    track = read_track(out)
+    want = simulate("report-typical", 0.002, spin=7.0, t=track.t, cg_offset_x=1e-4, tilt_y=4e-5,
+                    start="equilibrium")  # fmt: skip
+    assert np.abs(track.x - want.x).max() / 1e-3 < 1e-9  # written with 10 significant digits
+    balanced = simulate("report-typical", 0.002, spin=7.0, t=track.t)
+    assert np.abs(track.x - balanced.x).max() / 1e-3 > 0.5  # the unbalance moves it 0.9 mm
+
+
+@pytest.mark.parametrize(
+    ("value", "message"),
+    [
+        ("alpha=0.1", "alpha is not an unbalance parameter"),
+        ("cg_offset_z=1", "unknown parameter 'cg_offset_z'"),
+        ("tilt_x=0.3", "tilt_x = 0.3 rad is outside +-0.05 rad"),
+        ("unbalance=0,tilt_x=1e-5", "tilt_x is given twice"),
+        ("tilt_x", "expected NAME=VALUE"),
+    ],
+)
+def test_a_bad_unbalance_is_one_line(tmp_path, capsys, value, message):
+    out = tmp_path / "u.csv"
+    assert main(["simulate", "--alpha", "0.001", "--unbalance", value, "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("malinv: error: command line: --unbalance:") and message in err
+    assert err.count("\n") == 1 and not out.exists()

@@ -206,3 +206,106 @@ def test_a_table_evaluates_vectors_as_its_right_limits(hold):
     want = np.array([table.limits(float(s))[1] for s in tau])
     np.testing.assert_array_equal(table(tau), want)
     assert table(0.05)[0] == 3.2 and table(0.65)[0] == 1.5  # right-continuous at a step
+
+
+# The [unbalance] table in a balancing machine's units. At ignition the report's missile
+# has m = 250.19 lbf / 32.174 ft/s^2 = 113.48 kg; its central transverse inertia less its
+# roll inertia, I_tc - I_r, is what a couple unbalance is divided by.
+def _typical_at_ignition():
+    weight = 250.19 * 4.4482216152605
+    mass = weight / (32.174 * 0.3048)
+    slug_in2 = 4.4482216152605 / 0.3048 * INCH_M**2
+    cg_z = -15391.2 * 4.4482216152605 * INCH_M / weight
+    gap = 39196.92 * slug_in2 - mass * cg_z**2 - 43.155 * slug_in2
+    return mass, gap
+
+
+@pytest.mark.parametrize(
+    ("table", "offset_m", "couple_kg_m2"),
+    [
+        ('static = { value = 12, unit = "g mm", angle = { value = 30, unit = "deg" } }',
+         12e-6 * np.array([np.cos(np.pi / 6), np.sin(np.pi / 6)]), None),
+        ('static_x = { value = 0.5, unit = "oz in" }\nstatic_y = { value = -0.25, unit = "oz*in" }',
+         np.array([0.5, -0.25]) * 0.028349523125 * INCH_M, None),
+        ('couple = { value = 3000, unit = "g mm^2", angle = { value = 120, unit = "deg" } }',
+         None, 3000e-9 * np.array([np.cos(2 * np.pi / 3), np.sin(2 * np.pi / 3)])),
+        ('couple_x = { value = 40, unit = "oz in^2" }\ncouple_y = { value = 0, unit = "oz in^2" }',
+         None, np.array([40.0, 0.0]) * 0.028349523125 * INCH_M**2),
+        ('cg_offset_y = { value = 0.004, unit = "in" }\ntilt_x = { value = 0.05, unit = "mrad" }',
+         None, None),
+    ],
+)  # fmt: skip
+def test_a_balancing_machines_unbalance_becomes_a_cg_offset_and_a_tilt(
+    tmp_path, table, offset_m, couple_kg_m2
+):
+    """Static unbalance U = m e: the CG offset is U over the mass at ignition. Couple
+    unbalance (its vector in the plane nearer the nose): the principal axes tilt by
+    asin(2|U| / (I_tc - I_r)) / 2 about z x U turned back, to first order U / (I_tc - I_r),
+    toward the vector (the tilt vector is (-U_y, U_x) times that over |U|)."""
+    missile = load_missile(str(_write(tmp_path, BUNDLED.read_text() + f"\n[unbalance]\n{table}\n")))
+    mass, gap = _typical_at_ignition()
+    assert missile.at_ignition()[0] == pytest.approx(mass, rel=1e-14)
+    central, roll = missile.at_ignition()[2:]
+    assert central - roll == pytest.approx(gap, rel=1e-12)
+    if offset_m is not None:
+        np.testing.assert_allclose(missile.cg_offset_m, offset_m / mass, rtol=1e-14)
+        assert missile.tilt_rad == (0.0, 0.0)
+    if couple_kg_m2 is not None:
+        size = np.hypot(*couple_kg_m2)
+        angle = 0.5 * np.arcsin(2 * size / gap)
+        want = angle * np.array([-couple_kg_m2[1], couple_kg_m2[0]]) / size
+        np.testing.assert_allclose(missile.tilt_rad, want, rtol=1e-13, atol=1e-300)
+        assert np.hypot(*missile.tilt_rad) == pytest.approx(size / gap, rel=1e-9)  # first order
+        assert missile.cg_offset_m == (0.0, 0.0)
+    if offset_m is None and couple_kg_m2 is None:
+        assert missile.cg_offset_m == (0.0, pytest.approx(0.004 * INCH_M))
+        assert missile.tilt_rad == (pytest.approx(5e-5), 0.0)
+
+
+def test_the_tilt_of_a_couple_unbalance_has_the_products_of_inertia_the_machine_measured(tmp_path):
+    """The model's central inertia at ignition, from the tilt the file's couple unbalance
+    gives, has products of inertia (J_xz, J_yz) = -U: a pair of masses at the
+    unbalance's angle in the plane nearer the nose and opposite in the other."""
+    from malinv.dynamics import model
+    from malinv.dynamics.simulation import Setup, step_params
+
+    table = 'couple = { value = 3e5, unit = "g mm^2", angle = { value = 0.7, unit = "rad" } }'
+    missile = load_missile(str(_write(tmp_path, BUNDLED.read_text() + f"\n[unbalance]\n{table}\n")))
+    setup = Setup(missile)
+    knots, coeffs = setup.segments()
+    seg = coeffs[int(np.searchsorted(knots, 0.0, side="right"))]
+    p = step_params(0, 0, 0, 1, 0, 0, *missile.tilt_rad)
+    ps, ss, cs = model.ca.SX.sym("p", 8), model.ca.SX.sym("s", 11), model.ca.SX.sym("c", 10)
+    j = model.inertia_and_loads(0, ss, cs, model.body(ps))[0]
+    pivot = np.asarray(model.ca.Function("j", [ps, ss, cs], [j])(p, seg, setup.constants()))
+    u = 3e5 * 1e-9 * np.array([np.cos(0.7), np.sin(0.7)])
+    np.testing.assert_allclose([pivot[0, 2], pivot[1, 2]], -u, rtol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("table", "message"),
+    [
+        ('cg_offset_x = { value = 0.01, unit = "in" }\nstatic_y = { value = 1, unit = "g mm" }',
+         r"unbalance\.static_x: gives the static unbalance again \(unbalance\.cg_offset_x"),
+        ('couple_x = { value = 1, unit = "g mm^2" }\n'
+         'couple = { value = 1, unit = "g mm^2", angle = { value = 0, unit = "deg" } }',
+         r"unbalance\.couple: gives the couple unbalance again"),
+        ('tilt_y = { value = 1e-5 }\ncouple_y = { value = 1, unit = "g mm^2" }',
+         r"unbalance\.couple_x: gives the couple unbalance again"),
+        ('static = { value = 12, unit = "g mm" }', r"unbalance\.static\.angle: missing field"),
+        ('static = { value = -12, unit = "g mm", angle = { value = 0 } }',
+         r"unbalance\.static\.value: must not be negative"),
+        ('static_x = { value = 12, unit = "g mm^2" }',
+         r"unbalance\.static_x\.unit: unit 'g mm\^2' is not a static unbalance"),
+        ('couple_x = { value = 12, unit = "g mm" }',
+         r"unbalance\.couple_x\.unit: unit 'g mm' is not a moment of inertia"),
+        ('couple_x = { value = 5e7, unit = "kg m^2" }', r"unbalance\.couple_x: a couple unbalance"),
+        ('static = { value = 1, unit = "g mm", angel = { value = 0 } }',
+         r"unbalance\.static\.angel: unknown field"),
+    ],
+)  # fmt: skip
+def test_bad_unbalance_tables_name_the_field(tmp_path, table, message):
+    path = _write(tmp_path, BUNDLED.read_text() + f"\n[unbalance]\n{table}\n")
+    with pytest.raises(InputError, match=message) as info:
+        load_missile(str(path))
+    assert "\n" not in str(info.value) and str(path) in str(info.value)

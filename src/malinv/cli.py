@@ -126,25 +126,39 @@ def parse_names(text: str, flag: str) -> list[str]:
     return expand_names(text.split(","), "command line", flag)
 
 
-def parse_fix(text: str) -> dict[str, float]:
-    """Parse ``NAME=VALUE,...`` (``--fix``); ``offset=V`` fixes both offsets."""
+def parse_unbalance(text: str, length_m: float) -> dict[str, float]:
+    """Parse ``NAME=VALUE,...`` (``simulate --unbalance``) into SI values: CG offsets in
+    the length unit of ``length_m`` metres, tilts in rad; ``unbalance=V`` sets all four."""
+    from .parameters import UNBALANCE, is_length
+
+    values: dict[str, float] = {}
+    for key, number in (parse_fix(text, "--unbalance") if text.strip() else {}).items():
+        if key not in UNBALANCE:
+            raise InputError("command line", "--unbalance", f"{key} is not an unbalance parameter")
+        values[key] = number * (length_m if is_length(key) else 1.0)
+    return values
+
+
+def parse_fix(text: str, flag: str = "--fix") -> dict[str, float]:
+    """Parse ``NAME=VALUE,...`` (``--fix``, or ``flag``); an alias (``offset=V``,
+    ``unbalance=V``) sets each of its parameters."""
     from .parameters import check_value, expand_names
 
     fixed: dict[str, float] = {}
     for item in (part.strip() for part in text.split(",")):
         name, sep, value = item.partition("=")
         if not sep or not name.strip():
-            raise InputError("command line", "--fix", f"expected NAME=VALUE, got {item!r}")
+            raise InputError("command line", flag, f"expected NAME=VALUE, got {item!r}")
         try:
             number = float(value)
         except ValueError:
             raise InputError(
-                "command line", "--fix", f"{name.strip()}: {value!r} is not a number"
+                "command line", flag, f"{name.strip()}: {value!r} is not a number"
             ) from None
-        for key in expand_names([name], "command line", "--fix"):
+        for key in expand_names([name], "command line", flag):
             if key in fixed:
-                raise InputError("command line", "--fix", f"{key} is fixed twice")
-            fixed[key] = check_value(key, number, "command line", "--fix")
+                raise InputError("command line", flag, f"{key} is given twice")
+            fixed[key] = check_value(key, number, "command line", flag)
     return fixed
 
 
@@ -219,6 +233,18 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=_seed, default=0, help="noise seed")
     s.add_argument("--length-unit", choices=("in", "ft", "mm", "cm", "m"), default="in")
     s.add_argument("--inertia-rates", action="store_true", help="include dI/dt terms (eqs. 14-16)")
+    s.add_argument(
+        "--unbalance",
+        default="",
+        help="NAME=VALUE,...: cg_offset_x, cg_offset_y (the length unit), tilt_x, tilt_y (rad); "
+        "default the missile file's",
+    )
+    s.add_argument(
+        "--start",
+        choices=("whirl", "equilibrium", "straight"),
+        default="whirl",
+        help="the state at the start of an unbalanced missile's track",
+    )
     _units_arg(s)
     s.add_argument("-o", "--output", required=True, help="output CSV")
     s.add_argument("--json", action="store_true", help="print a JSON summary")
@@ -326,6 +352,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     from .dynamics.missile import load_missile
     from .dynamics.simulation import default_times, simulate
     from .io.track import write_track
+    from .units import length_factor
 
     missile = load_missile(args.missile)
     if args.t_end * args.rate > MAX_SAMPLES:
@@ -337,6 +364,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     t = default_times(args.t_end, args.rate)
     if len(t) < 2:
         raise InputError("command line", "--t-end/--rate", "fewer than two samples")
+    factor = length_factor(args.length_unit)
     result = simulate(
         missile,
         args.alpha,
@@ -346,14 +374,22 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         ignition_time=args.ignition_time,
         units=args.units,
         inertia_rate_terms=args.inertia_rates,
+        start=args.start,
+        **parse_unbalance(args.unbalance, factor),
     )
+    unbalance = {
+        name: result.params[name] / (factor if name.startswith("cg_") else 1.0)
+        for name in ("cg_offset_x", "cg_offset_y", "tilt_x", "tilt_y")
+    }
     track = result.to_track(noise=args.noise, seed=args.seed, length_unit=args.length_unit)
     comments = [
         f"malinv simulate: missile={missile.name} alpha={args.alpha!r} rad "
         f"phase={args.phase!r} rad spin={args.spin!r} rev/s "
         f"ignition_time={args.ignition_time!r} s units={args.units}",
         f"noise={args.noise!r} {args.length_unit} seed={args.seed} "
-        f"inertia_rates={args.inertia_rates}",
+        f"inertia_rates={args.inertia_rates} "
+        + " ".join(f"{k}={v!r}" for k, v in unbalance.items())
+        + f" ({args.length_unit}, rad) start={args.start}",
     ]
     write_track(
         args.output, track.t, track.x, track.y, args.length_unit, comments, inputs=[args.missile]

@@ -20,7 +20,7 @@ import numpy as np
 
 from .. import units
 from ..errors import InputError, finite
-from ..parameters import TWO_PI, unit_of
+from ..parameters import TWO_PI, is_length, unit_of
 from . import integrator, model
 from .integrator import DEFAULT_CONTROL, StepControl, Variant, nozzle_xy
 from .missile import Missile, load_missile
@@ -326,7 +326,8 @@ class SimulationResult:
 
     def summary(self, length_unit: str = "in") -> dict:
         """The run in numbers (``malinv simulate --json``): the missile, the parameters
-        with their units, the model's arithmetic, the samples, and the largest nozzle
+        with their units (CG offsets in ``length_unit``), the start model, the model's
+        arithmetic, the samples, and the largest nozzle
         radius, the final nozzle position (``length_unit``) and the largest nutation
         (rad)."""
         factor = units.length_factor(length_unit)
@@ -335,8 +336,10 @@ class SimulationResult:
         return {
             "missile": self.missile.name,
             "parameters": {
-                k: {"value": v, "unit": unit_of(k, length_unit)} for k, v in self.params.items()
+                k: {"value": v / factor if is_length(k) else v, "unit": unit_of(k, length_unit)}
+                for k, v in self.params.items()
             },
+            "start": self.start,
             "units": self.units,
             "inertia_rate_terms": self.inertia_rate_terms,
             "n_samples": len(self.t),
