@@ -18,6 +18,7 @@ import math
 
 import numpy as np
 from scipy.integrate import solve_ivp
+from scipy.spatial.transform import Rotation
 
 from malinv.dynamics.simulation import Setup
 
@@ -30,7 +31,7 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def mass_properties(
-    tau: float, seg: np.ndarray, c: np.ndarray
+    tau: float, seg: np.ndarray, c: np.ndarray, unbalance: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray, float, float, float]:
     """Mass properties and thrust at table time ``tau`` on one interval.
 
@@ -43,12 +44,15 @@ def mass_properties(
         (a row of the second output of :meth:`~malinv.dynamics.simulation.Setup.segments`).
     c
         The model's constants (:meth:`~malinv.dynamics.simulation.Setup.constants`).
+    unbalance
+        ``(cg_offset_x, cg_offset_y, tilt_x, tilt_y)`` (m, m, rad, rad); default none.
 
     Returns
     -------
     inertia : numpy.ndarray
-        (3, 3) inertia tensor about the pivot, kg m^2, with the parallel-axis terms of a
-        lateral CG offset.
+        (3, 3) inertia tensor about the pivot, kg m^2: the central inertia
+        ``diag(I_tc, I_tc, I_r)`` turned by the tilt's rotation (scipy's), plus
+        ``m (|r|^2 1 - r r^T)`` for the CG at ``r = (e_x, e_y, z_cg)``.
     inertia_rate : numpy.ndarray
         (3, 3) its time derivative, kg m^2/s.
     thrust : float
@@ -58,21 +62,26 @@ def mass_properties(
     static : float
         Static moment ``W z_cg``, N m.
     """
+    ex, ey, tx, ty = (0.0, 0.0, 0.0, 0.0) if unbalance is None else unbalance
     thrust = seg[0] + seg[1] * tau
     weight, weight_rate = seg[2] + seg[3] * tau, seg[3]
     static = seg[4] + (seg[5] + seg[6] * tau) * tau
     static_rate = seg[5] + 2.0 * seg[6] * tau
-    i_roll = seg[7] + seg[8] * tau
-    i_trans = seg[9] + seg[10] * tau
-    ex, ey, g = c[9], c[10], c[11]
-    # Parallel-axis terms of a lateral CG offset e = (ex, ey, 0), as in malinv.dynamics.model:
-    # m (|e|^2 1 - e e^T) - m z_cg (a e^T + e a^T), a = (0, 0, 1), m = W/g, z_cg = S/W.
-    ee = np.array(
-        [[ey * ey, -ex * ey, 0.0], [-ex * ey, ex * ex, 0.0], [0.0, 0.0, ex * ex + ey * ey]]
-    )
-    ae = np.array([[0.0, 0.0, ex], [0.0, 0.0, ey], [ex, ey, 0.0]])
-    inertia = np.diag([i_trans, i_trans, i_roll]) + (weight * ee - static * ae) / g
-    inertia_rate = np.diag([seg[10], seg[10], seg[8]]) + (weight_rate * ee - static_rate * ae) / g
+    i_roll, i_roll_rate = seg[7] + seg[8] * tau, seg[8]
+    i_trans, i_trans_rate = seg[9] + seg[10] * tau, seg[10]
+    g = c[9]
+    m, m_rate = weight / g, weight_rate / g
+    z = static / weight
+    z_rate = (static_rate * weight - static * weight_rate) / weight**2
+    central = np.diag([i_trans - m * z * z] * 2 + [i_roll])
+    central_rate = np.diag([i_trans_rate - m_rate * z * z - 2.0 * m * z * z_rate] * 2
+                           + [i_roll_rate])  # fmt: skip
+    turn = Rotation.from_rotvec([tx, ty, 0.0]).as_matrix()
+    r, r_rate = np.array([ex, ey, z]), np.array([0.0, 0.0, z_rate])
+    shift = r @ r * np.eye(3) - np.outer(r, r)
+    shift_rate = 2.0 * (r @ r_rate) * np.eye(3) - np.outer(r_rate, r) - np.outer(r, r_rate)
+    inertia = turn @ central @ turn.T + m * shift
+    inertia_rate = turn @ central_rate @ turn.T + m_rate * shift + m * shift_rate
     return inertia, inertia_rate, thrust, weight, static
 
 
@@ -87,7 +96,8 @@ def rhs(x: np.ndarray, tau: float, p: np.ndarray, c: np.ndarray, seg: np.ndarray
     tau
         Table time (s from ignition).
     p
-        Parameters ``(alpha, phase, ignition_time, thrust_scale)`` (rad, rad, s, 1).
+        Parameters ``(alpha, phase, ignition_time, thrust_scale, cg_offset_x, cg_offset_y,
+        tilt_x, tilt_y)`` (rad, rad, s, 1, m, m, rad, rad).
     c
         The model's constants (:meth:`~malinv.dynamics.simulation.Setup.constants`).
     seg
@@ -104,7 +114,7 @@ def rhs(x: np.ndarray, tau: float, p: np.ndarray, c: np.ndarray, seg: np.ndarray
     arm, law0, law1, factor, k_rate = c[0], c[1], c[2], c[3], c[4]
     c_t, c_r, tau_f, w_f = c[5], c[6], c[7], c[8]
 
-    inertia, inertia_rate, thrust_nominal, weight, static = mass_properties(tau, seg, c)
+    inertia, inertia_rate, thrust_nominal, weight, static = mass_properties(tau, seg, c, p[4:8])
     alpha_eff = alpha * (law0 + law1 * thrust_nominal)
     m_thrust = scale * thrust_nominal * arm * math.sin(alpha_eff)
     m_thrust_xyz = np.array([m_thrust * math.cos(phase), m_thrust * math.sin(phase), 0.0])
@@ -117,7 +127,7 @@ def rhs(x: np.ndarray, tau: float, p: np.ndarray, c: np.ndarray, seg: np.ndarray
             1.0 - 2.0 * (qx * qx + qy * qy),
         ]
     )
-    offset = np.array([c[9], c[10], 0.0])
+    offset = np.array([p[4], p[5], 0.0])
     m_gravity = -weight * _cross(offset, up) - static * np.array([-up[1], up[0], 0.0])
     speed = math.sqrt(w @ w + w_f * w_f)
     m_pivot = -np.array([c_t, c_t, c_r]) * w - (tau_f / speed) * w
@@ -155,11 +165,14 @@ def baseline_simulate(
     rtol: float = 1e-10,
     atol: float = 1e-12,
     split: bool = False,
+    unbalance: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
+    x0: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Nozzle track of a firing, by ``solve_ivp`` (DOP853) over the numpy model.
 
-    The integration starts at t = 0 from the hanging rest state with spin about the
-    axis (as :func:`malinv.dynamics.simulation.simulate`).
+    The integration starts at t = 0 from ``x0``, by default the hanging rest state with
+    spin about the axis (as :func:`malinv.dynamics.simulation.simulate` for a balanced
+    missile).
 
     Parameters
     ----------
@@ -185,6 +198,10 @@ def baseline_simulate(
         step crosses a jump or a kink (for tight reference solutions). If false, one
         adaptive integration over the whole span, which has to find the jumps by step
         rejection.
+    unbalance
+        ``(cg_offset_x, cg_offset_y, tilt_x, tilt_y)`` (m, m, rad, rad).
+    x0
+        The state at t = 0 (default: hanging straight, spinning).
 
     Returns
     -------
@@ -203,8 +220,9 @@ def baseline_simulate(
         raise ValueError("sample times must be strictly increasing from t[0] >= 0")
     knots, coeffs = setup.segments()
     c = setup.constants()
-    p = np.array([alpha, phase, ignition_time, thrust_scale])
-    x0 = np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 2.0 * math.pi * spin])
+    p = np.array([alpha, phase, ignition_time, thrust_scale, *unbalance])
+    if x0 is None:
+        x0 = np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 2.0 * math.pi * spin])
 
     if split:
         knot_t = knots + ignition_time

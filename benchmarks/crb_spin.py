@@ -3,7 +3,7 @@
 Run ``python benchmarks/crb_spin.py``. For the report's typical missile with
 alpha = 3 mrad, phase 0, fitted over 0-1.2 s at 1 kHz with white noise of 0.02 in on
 x and y, the bound ``sigma^2 (J^T J)^-1`` of the default free set (alpha, phase, spin)
-is computed from the exact Jacobian of :func:`malinv.dynamics.simulation.nozzle_track` for
+is computed from the exact Jacobian of :func:`malinv.dynamics.simulation.nozzle_rows` for
 initial spins 0-20 rev/s, in consistent units and in the report's arithmetic
 (``Setup(missile, units="report")``). Beside it: the bound on alpha with phase and
 spin known, ``sigma / |dxy/dalpha|``, which is the track's sensitivity to alpha, and
@@ -32,7 +32,7 @@ import numpy as np
 
 from malinv import study
 from malinv.dynamics.missile import load_missile
-from malinv.dynamics.simulation import Setup, default_times, nozzle_track, simulate
+from malinv.dynamics.simulation import Setup, default_times, nozzle_rows, sensitivity, simulate
 from malinv.units import INCH_M
 
 SEED = 20240612
@@ -89,8 +89,13 @@ def _setup(units: str) -> Setup:
 def bound(units: str, spin: float) -> Bound:
     """Cramér-Rao bound of (alpha, phase, spin) at alpha = ``ALPHA`` and ``spin`` rev/s."""
     t = default_times()
-    xy, jac5 = nozzle_track(_setup(units), ALPHA, PHASE, spin, t, jacobian=True)
-    jac = np.concatenate([jac5[:, 0, :3], jac5[:, 1, :3]])
+    values = {"alpha": ALPHA, "phase": PHASE, "spin": spin, "ignition_time": 0.0,
+              "thrust_scale": 1.0}  # fmt: skip
+    names = ("alpha", "phase", "spin")
+    rows, integrated = nozzle_rows(_setup(units), values, t, names)
+    cols = np.stack([sensitivity(rows, integrated, n, values) for n in names], axis=-1)
+    jac = np.concatenate([cols[:, 0, :], cols[:, 1, :]])
+    xy = rows[:, :2]
     sigma = SIGMA_IN * INCH_M
     cov = sigma**2 * np.linalg.inv(jac.T @ jac)
     std = np.sqrt(np.diag(cov))
@@ -275,7 +280,7 @@ def main() -> None:
     print(
         f"missile {MISSILE}, alpha {ALPHA} rad, phase {PHASE}, white noise {SIGMA_IN} in on x "
         f"and y, 0-1.2 s at 1 kHz ({n} samples); free alpha, phase, spin; CRB = "
-        "sigma^2 (J^T J)^-1 from nozzle_track(jacobian=True); alpha-only std = sigma / "
+        "sigma^2 (J^T J)^-1 from nozzle_rows' exact Jacobian; alpha-only std = sigma / "
         f"|dxy/dalpha|; spins 0-{SPINS[-1]:g} rev/s in steps of {SPINS[1]:g}"
     )
     print()

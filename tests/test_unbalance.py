@@ -153,7 +153,7 @@ def test_turning_every_body_vector_turns_the_track_and_gives_the_phase_column(ty
     track by beta (the whirl start turns with them), so d/d(phase) = i z + e_y d/de_x
     - e_x d/de_y + t_y d/dt_x - t_x d/dt_y: the column from that relation equals the
     integrated one."""
-    setup = Setup(typical.with_options(**options))
+    setup = Setup(typical.with_options(**options), start="whirl")
     t = np.arange(1, 121) / 100.0
     v = dict(alpha=3e-3, phase=0.4, spin=6.0, ignition_time=0.05, **UNB)
     beta = 1.1
@@ -267,7 +267,7 @@ def test_near_the_pendulum_resonance_there_is_no_whirl(typical):
     with pytest.raises(ComputationError, match=r"resonance is at 0.34"):
         _starts(setup, "whirl", resonance, [0.01 * IN, 0, 0, 0])
     with pytest.raises(ComputationError, match="no steady whirl"):
-        malinv.simulate(typical, 1e-3, spin=resonance, cg_offset_x=0.01 * IN)
+        malinv.simulate(typical, 1e-3, spin=resonance, cg_offset_x=0.01 * IN, start="whirl")
     # The other starts exist there.
     malinv.simulate(typical, 1e-3, spin=resonance, cg_offset_x=0.01 * IN, start="straight")
 
@@ -279,17 +279,18 @@ def test_a_later_ignition_only_delays_and_turns_the_track_from_a_whirl(typical):
     agrees with integrating through the wait (a stand damped by 1e-300 N m s)."""
     spin, t_ign = 7.0, 0.1234
     t = t_ign + np.arange(1, 101) / 100.0
-    late = malinv.simulate(typical, 2e-3, 0.5, spin, t=t, ignition_time=t_ign, **UNB)
-    now = malinv.simulate(typical, 2e-3, 0.5, spin, t=t - t_ign, ignition_time=0.0, **UNB)
+    whirl = {"start": "whirl", **UNB}
+    late = malinv.simulate(typical, 2e-3, 0.5, spin, t=t, ignition_time=t_ign, **whirl)
+    now = malinv.simulate(typical, 2e-3, 0.5, spin, t=t - t_ign, ignition_time=0.0, **whirl)
     turn = np.exp(2j * math.pi * spin * t_ign)
     z_late, z_now = late.x + 1j * late.y, now.x + 1j * now.y
     assert np.abs(z_late - turn * z_now).max() / IN < 5e-14  # measured 1.4e-14
     before = malinv.simulate(typical, 2e-3, 0.5, spin, t=np.linspace(0, t_ign, 9),
-                             ignition_time=t_ign, **UNB)  # fmt: skip
+                             ignition_time=t_ign, **whirl)  # fmt: skip
     radius = np.hypot(before.x, before.y)
     assert np.ptp(radius) / IN < 1e-16 and radius[0] / IN > 1e-2  # a 0.012 in circle
     slow = typical.with_options(transverse_damping_n_m_s=1e-300)
-    integrated = malinv.simulate(slow, 2e-3, 0.5, spin, t=t, ignition_time=t_ign, **UNB)
+    integrated = malinv.simulate(slow, 2e-3, 0.5, spin, t=t, ignition_time=t_ign, **whirl)
     assert np.abs(integrated.x - late.x).max() / IN < 5e-14  # measured 5.2e-15
 
 

@@ -242,7 +242,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--start",
         choices=("whirl", "equilibrium", "straight"),
-        default="whirl",
+        default="straight",
         help="the state at the start of an unbalanced missile's track",
     )
     _units_arg(s)

@@ -95,7 +95,8 @@ RUN_FIELDS = (
     ("max_steps", _I64, "long long"),  # substeps allowed in the whole call
     ("out", _PTR, "double *"),
     ("z_end", _PTR, "double *"),  # (n_sets, nz) or NULL
-    ("cancel", _PTR, "const volatile int *"),  # nonzero: stop (status CANCELLED)
+    ("cancel", _PTR, "volatile int *"),  # nonzero: stop (status CANCELLED)
+    ("watch", _INT, "int"),  # nonzero: SIGINT and SIGTERM set *cancel during the call
     ("n_steps", _I64, "long long"),  # out: substeps taken
 )
 
@@ -134,7 +135,8 @@ UKF_FIELDS = (
     ("x_end", _PTR, "double *"),
     ("P_end", _PTR, "double *"),
     ("q_end", _PTR, "double *"),
-    ("cancel", _PTR, "const volatile int *"),
+    ("cancel", _PTR, "volatile int *"),
+    ("watch", _INT, "int"),
     ("fail", _INT, "int"),  # out: the sample of a failure
     ("n_steps", _I64, "long long"),  # out
 )
@@ -143,6 +145,20 @@ UKF_FIELDS = (
 UKF_EXTRAS = ("ignition_time", "thrust_scale", "offset_x", "offset_y", *model.UNBALANCE)
 N_LAYOUT = 2 + len(UKF_EXTRAS)
 UKF_MAX_STATE = 20
+
+
+# The driver's helpers that have Python twins (the tests compare them): name, argument
+# types, result type.
+HELPERS = (
+    ("malinv_qmul", (_PTR, _PTR, _PTR), None),  # (a, b, out): the Hamilton product
+    ("malinv_qexp", (_PTR, _PTR), None),  # (e, q): the quaternion of a rotation vector
+    ("malinv_qlog", (_PTR, _PTR), None),  # (q, e): its rotation vector
+    ("malinv_xy", (_PTR, _PTR, _INT, _F64, _PTR), None),  # (x, S, n_dir, L, out)
+    # (t0, t1, t_ign, knots, n_knots, coeffs, h_max, out, max_panels) -> count or -1
+    ("malinv_make_panels", (_F64, _F64, _F64, _PTR, _INT, _PTR, _F64, _PTR, _I64), _I64),
+    ("malinv_watch", (_PTR,), _INT),  # (flag): route SIGINT and SIGTERM to it
+    ("malinv_unwatch", (), None),  # and back
+)
 
 
 class RunArgs(ctypes.Structure):
@@ -278,6 +294,18 @@ def header() -> str:
         f"int malinv_n_step_functions(void) {{ return {len(STEPS)}; }}",
     ]
     return "\n\n".join(parts) + "\n"
+
+
+def declare(lib: ctypes.CDLL) -> None:
+    """Give the library's entry points and helpers their ctypes signatures."""
+    for name, cls in (("malinv_run", RunArgs), ("malinv_ukf", UkfArgs)):
+        fn = getattr(lib, name)
+        fn.argtypes = [ctypes.POINTER(cls)]
+        fn.restype = ctypes.c_int
+    for name, args, result in HELPERS:
+        fn = getattr(lib, name)
+        fn.argtypes = list(args)
+        fn.restype = result
 
 
 def check(lib: ctypes.CDLL, source: str) -> None:

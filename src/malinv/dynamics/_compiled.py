@@ -239,16 +239,8 @@ class Model:
 def _load(library: Path, compiled_here: bool = False) -> Model:
     lib = ctypes.CDLL(str(library))
     _abi.check(lib, str(library))
-    run = lib.malinv_run
-    run.argtypes = [ctypes.POINTER(_abi.RunArgs)]
-    run.restype = ctypes.c_int
-    ukf = lib.malinv_ukf
-    ukf.argtypes = [ctypes.POINTER(_abi.UkfArgs)]
-    ukf.restype = ctypes.c_int
-    lib.malinv_watch.argtypes = [ctypes.POINTER(ctypes.c_int)]
-    lib.malinv_watch.restype = ctypes.c_int
-    lib.malinv_unwatch.argtypes = []
-    lib.malinv_unwatch.restype = None
+    _abi.declare(lib)
+    run, ukf = lib.malinv_run, lib.malinv_ukf
     fns = {name: ca.external(PREFIX + name, str(library)) for name in _abi.function_names()}
     return Model(run, fns, library, compiled_here, ukf, lib)
 

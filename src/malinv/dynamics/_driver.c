@@ -406,8 +406,27 @@ static int malinv_panel(malinv_ws *ws, double *zc, const double *pi, const doubl
 
 /* Run the parameter sets of `a` over their panels (the fields: _abi.RUN_FIELDS).
  * Returns a status (MALINV_OK, or why not); a->n_steps counts the substeps. */
+static int malinv_run_body(malinv_run_args *a);
+static int malinv_ukf_body(malinv_ukf_args *a);
+
 int malinv_run(malinv_run_args *a) {
-    if (!a || a->n_sets < 0 || (a->mode != 0 && a->mode != 1) || a->n_const < 1) {
+    if (!a) return MALINV_BAD_ARGUMENTS;
+    int watched = a->watch && a->cancel && malinv_watch(a->cancel) == 0;
+    int status = malinv_run_body(a);
+    if (watched) malinv_unwatch();
+    return status;
+}
+
+int malinv_ukf(malinv_ukf_args *a) {
+    if (!a) return MALINV_BAD_ARGUMENTS;
+    int watched = a->watch && a->cancel && malinv_watch(a->cancel) == 0;
+    int status = malinv_ukf_body(a);
+    if (watched) malinv_unwatch();
+    return status;
+}
+
+static int malinv_run_body(malinv_run_args *a) {
+    if (a->n_sets < 0 || (a->mode != 0 && a->mode != 1) || a->n_const < 1) {
         return MALINV_BAD_ARGUMENTS;
     }
     malinv_ws ws;
@@ -590,8 +609,7 @@ static void malinv_ukf_measure(const double *s, const double *q_ref, const int *
  * (N, 2) and S_hist (N, 3: Sxx, Sxy, Syy) of the update (NaN without one), nis (N);
  * x_end, P_end, q_end: the final state, covariance and reference; fail: the sample of
  * a failure. Returns a status. */
-int malinv_ukf(malinv_ukf_args *a) {
-    if (!a) return MALINV_BAD_ARGUMENTS;
+static int malinv_ukf_body(malinv_ukf_args *a) {
     int n = a->n, N = a->n_samples;
     if (n < 8 || n > MALINV_UKF_MAX || N < 1 || a->max_panels < 1) return MALINV_BAD_ARGUMENTS;
     if (a->step < 0 || a->step >= MALINV_N_STEPS) return MALINV_BAD_ARGUMENTS;

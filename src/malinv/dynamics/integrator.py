@@ -378,21 +378,15 @@ def call(entry, args: ctypes.Structure) -> int:
     """Call a compiled entry point on its argument struct, so that it can be stopped.
 
     From Python's main thread, Ctrl-C and SIGTERM set the struct's cancel flag for the
-    length of the call (``malinv_watch``): the loop stops at its next substep, and
-    Python then raises what the signal's handler raises (``KeyboardInterrupt``, or the
-    program's own exception). Returns the status.
+    length of the call (the entry point puts its handler on them, then the previous
+    one back): the loop stops at its next substep, and Python then raises what the
+    signal's own handler raises (``KeyboardInterrupt``, or the program's exception).
+    Returns the status.
     """
     cancel = ctypes.c_int(0)
     args.cancel = ctypes.addressof(cancel)
-    lib = _compiled.load().lib
-    watch = lib is not None and threading.current_thread() is threading.main_thread()
-    if watch and lib.malinv_watch(ctypes.byref(cancel)) != 0:
-        watch = False
-    try:
-        status = int(entry(ctypes.byref(args)))
-    finally:
-        if watch:
-            lib.malinv_unwatch()
+    args.watch = int(threading.current_thread() is threading.main_thread())
+    status = int(entry(ctypes.byref(args)))
     if status == _abi.CODE["CANCELLED"]:
         ctypes.pythonapi.PyErr_CheckSignals()  # the signal's own handler raises here
     return status

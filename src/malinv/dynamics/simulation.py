@@ -408,7 +408,7 @@ def simulate(
         The rotation vector (tilt_x, tilt_y, 0) in body axes that takes x'y'z' to the
         principal axes of inertia (dynamic unbalance), rad; default the missile file's.
     start
-        The start model: ``"whirl"``, ``"equilibrium"`` or ``"straight"``
+        The start model: ``"straight"`` (CONVENTIONS'), ``"whirl"`` or ``"equilibrium"``
         (:mod:`malinv.dynamics.start`; all three coincide for a balanced missile).
     t0
         Time of the start state on the track clock, s; samples at or before it get the

@@ -4,7 +4,7 @@ For a balanced missile the start is CONVENTIONS': hanging straight down, at rest
 for its spin. An unbalanced one cannot hang straight; three start models
 (:data:`START_MODELS`):
 
-- ``"whirl"`` (the default): the steady whirl a spinning unbalanced missile settles
+- ``"whirl"``: the steady whirl a spinning unbalanced missile settles
   into on a stand with no thrust. The body turns uniformly about the vertical at
   ``Omega = 2 pi spin``; in body axes ``w = Omega u``, ``u`` the upward vertical, and
   Euler's equations with the mass properties held before ignition give
@@ -14,7 +14,8 @@ for its spin. An unbalanced one cannot hang straight; three start models
   the vertical until ignition.
 - ``"equilibrium"``: hanging at its static equilibrium (the CG straight below the
   pivot), spinning about the body axis at ``Omega``.
-- ``"straight"``: the body frame is the inertial frame, spinning about z'.
+- ``"straight"`` (the default, CONVENTIONS' and malinv's before the unbalance): the body
+  frame is the inertial frame, spinning about z'.
 
 All three coincide for a balanced missile. The sensitivities of the start state to the
 spin and the four unbalance parameters are exact (the whirl's by the implicit-function
@@ -33,7 +34,7 @@ from ..parameters import TWO_PI
 from . import _abi, _compiled, model
 
 START_MODELS = ("whirl", "equilibrium", "straight")
-DEFAULT_START = "whirl"
+DEFAULT_START = "straight"  # CONVENTIONS' start; the estimators may choose another
 MAX_WHIRL_RAD = 0.1  # a whirl farther from hanging straight is refused (near resonance)
 NEWTON_ITERATIONS = 40
 N_THETA = 5  # spin, cg_offset_x, cg_offset_y, tilt_x, tilt_y
