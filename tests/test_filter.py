@@ -29,23 +29,31 @@ TRUTH = json.loads((DATA / "truth.json").read_text())
 INCH = 0.0254
 
 
-def _replay_case(extras: tuple[str, ...]):
-    """A short jittered track with dropouts, and a prior for the layout."""
+UNBALANCE = {"cg_offset_x": 0.004 * INCH, "cg_offset_y": -0.002 * INCH, "tilt_x": 3e-5,
+             "tilt_y": 2e-5}  # fmt: skip
+
+
+def _replay_case(extras: tuple[str, ...], n: int = 260, unbalance: dict | None = None):
+    """A short jittered track with dropouts, and a prior for the layout (``unbalance``:
+    the missile's, fixed or as states)."""
     m = load_missile("report-typical")
     rng = np.random.default_rng(7)
-    t = np.arange(260) / 1000.0 + rng.uniform(-2e-4, 2e-4, 260)
+    t = np.arange(n) / 1000.0 + rng.uniform(-2e-4, 2e-4, n)
     t[0] = 0.0
-    run = malinv.simulate(m, 3e-3, 0.7, 5.3, t=t, ignition_time=0.03, thrust_scale=1.02)
+    run = malinv.simulate(m, 3e-3, 0.7, 5.3, t=t, ignition_time=0.03, thrust_scale=1.02,
+                          **(unbalance or {}))  # fmt: skip
     track = run.to_track(0.02, 3)
     meas = np.stack([track.x + 0.1 * INCH, track.y - 0.05 * INCH], axis=1)
-    meas[[40, 41, 120, 200]] = np.nan  # dropouts: predict-only steps
-    fixed = (0.03, 1.0, 0.1 * INCH, -0.05 * INCH)
+    meas[[k for k in (40, 41, 120, 200) if k < n]] = np.nan  # dropouts: predict-only steps
+    fixed = (0.03, 1.0, 0.1 * INCH, -0.05 * INCH,
+             *(unbalance or dict.fromkeys(ukf.UNBALANCE, 0.0)).values())  # fmt: skip
     layout = ukf.Layout(extras, fixed)
     x0 = np.zeros(layout.n)
     x0[5], x0[6], x0[7] = 2 * np.pi * 5.25, 2e-3, 2e-3
     var = [1e-18] * 3 + [1e-16] * 2 + [(2 * np.pi * 0.1) ** 2, 1e-4, 1e-4]
     start = {"ignition_time": (0.031, 1e-5), "thrust_scale": (1.0, 1e-2),
-             "offset_x": (0.0, 1e-4), "offset_y": (0.0, 1e-4)}  # fmt: skip
+             "offset_x": (0.0, 1e-4), "offset_y": (0.0, 1e-4),
+             **{k: (0.9 * v, (0.5 * v) ** 2) for k, v in (unbalance or {}).items()}}  # fmt: skip
     for name in extras:
         x0[layout.index(name)] = start[name][0]
         var.append(start[name][1])
@@ -55,7 +63,40 @@ def _replay_case(extras: tuple[str, ...]):
 
 @pytest.mark.parametrize("extras", [(), ("ignition_time", "thrust_scale", "offset_x", "offset_y")])
 def test_the_compiled_filter_equals_filterpy(extras):
-    args = _replay_case(extras)
+    _compiled_equals_filterpy(_replay_case(extras))
+
+
+@pytest.mark.parametrize("extras", [(), ("cg_offset_x", "tilt_y")])
+def test_with_the_unbalance_fixed_or_as_states_the_compiled_filter_equals_filterpy(extras):
+    """The layout's unbalance: known (fixed, nonzero) or estimated (states), 80 samples."""
+    args = _replay_case(extras, 80, UNBALANCE)
+    assert args[1].unbalanced() and args[1].params(args[4])[4] == pytest.approx(
+        0.9 * UNBALANCE["cg_offset_x"] if extras else UNBALANCE["cg_offset_x"]
+    )
+    _compiled_equals_filterpy(args)
+
+
+def test_the_compiled_filter_at_epoch_time_equals_the_same_at_zero():
+    """The compiled loop runs on a clock starting at the prior's time: a log at Unix-epoch
+    time filters exactly as the same log at 0 (the ignition state shifted back)."""
+    setup, layout, t, meas, x0, P0, q0, R = _replay_case(("ignition_time",), 80)
+    clock = 1.7e9
+    k = layout.index("ignition_time")
+    t_big = clock + t
+    x0_big = x0.copy()
+    x0_big[k] += clock
+    big = ukf.Layout(layout.extras, (clock + 0.03, *layout.fixed[1:]))
+    # At 1.7e9 s a double resolves 2.4e-7 s: compare at the offsets the big clock holds.
+    x0[k] = x0_big[k] - clock
+    layout = ukf.Layout(layout.extras, (big.fixed[0] - clock, *layout.fixed[1:]))
+    zero = ukf.run_fast(setup, layout, t_big - clock, meas, x0, P0, q0, R)
+    epoch = ukf.run_fast(setup, big, t_big, meas, x0_big, P0, q0, R, t_start=clock)
+    assert np.array_equal(np.delete(epoch.x, k, 1), np.delete(zero.x, k, 1))
+    assert np.array_equal(epoch.P, zero.P) and np.array_equal(epoch.nis, zero.nis, equal_nan=True)
+    assert np.array_equal(epoch.x[:, k], zero.x[:, k] + clock)  # as the big clock holds it
+
+
+def _compiled_equals_filterpy(args):
     fast = ukf.run_fast(*args)
     ref = ukf.run_filterpy(*args)
     scale_x = np.max(np.abs(ref.x), axis=0) + 1e-300
@@ -64,7 +105,8 @@ def test_the_compiled_filter_equals_filterpy(extras):
     np.testing.assert_allclose(fast.nis, ref.nis, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(fast.q_end, ref.q_end, rtol=0, atol=1e-12)
     # Dropouts are predict-only steps.
-    assert np.isnan(fast.nis[[40, 41, 120, 200]]).all() and np.isfinite(fast.nis[42])
+    dropouts = [k for k in (40, 41, 120, 200) if k < len(fast.nis)]
+    assert np.isnan(fast.nis[dropouts]).all() and np.isfinite(fast.nis[42])
 
 
 def test_the_covariance_stays_symmetric_and_positive_definite():
