@@ -4,7 +4,9 @@ models and clocks that start anywhere."""
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -346,3 +348,55 @@ def test_the_compiled_stage_loop_equals_casadis_monolithic_step(typical):
         scale = np.abs(ref).max(axis=(0, 1))
         error = np.abs(rows - ref).max(axis=(0, 1)) / np.maximum(scale, 1e-300)
         assert np.all(error <= 2e-12), error.max()  # measured 5.8e-13
+
+
+@pytest.fixture(scope="module")
+def unbalanced_track(tmp_path_factory):
+    """An unbalanced missile's noisy track (10 rev/s, 2 mrad), and its missile file."""
+    folder = tmp_path_factory.mktemp("unbalanced")
+    text = (Path(malinv.__file__).parent / "missiles" / "report-typical.toml").read_text()
+    missile_file = folder / "unbalanced.toml"
+    missile_file.write_text(text + '\n[unbalance]\ncg_offset_x = { value = 0.005, unit = "in" }\n'
+                            'cg_offset_y = { value = -0.003, unit = "in" }\n')  # fmt: skip
+    from malinv.io.track import write_track
+
+    noisy = malinv.simulate(str(missile_file), 2e-3, 0.4, 10.0).to_track(0.02, 1)
+    track = folder / "u.csv"
+    write_track(track, noisy.t, noisy.x, noisy.y, "in")
+    return track, missile_file
+
+
+def test_the_fit_estimates_the_unbalance_and_takes_the_missile_files_as_known(
+    unbalanced_track, capsys
+):
+    """The CG offset free (--free), through the local fit's exact Jacobian, in the
+    track's length unit; or known from the missile file's [unbalance]."""
+    from malinv.cli import main
+
+    track, missile_file = unbalanced_track
+    assert main(["fit", str(track), "--free", "cg_offset_x,cg_offset_y", "--json"]) == 0
+    free = json.loads(capsys.readouterr().out)
+    p = free["parameters"]
+    assert p["cg_offset_x"]["unit"] == "in" and p["cg_offset_x"]["free"]
+    assert abs(p["cg_offset_x"]["value"] - 0.005) < 3 * p["cg_offset_x"]["stderr"]
+    assert abs(p["cg_offset_y"]["value"] + 0.003) < 3 * p["cg_offset_y"]["stderr"]
+    assert abs(p["alpha"]["value"] - 2e-3) < 3 * p["alpha"]["stderr"] and free["measurement"]
+    assert main(["fit", str(track), "--missile", str(missile_file), "--json"]) == 0
+    known = json.loads(capsys.readouterr().out)
+    k = known["parameters"]
+    assert k["cg_offset_x"]["value"] == pytest.approx(0.005) and not k["cg_offset_x"]["free"]
+    assert abs(k["alpha"]["value"] - 2e-3) < 3 * k["alpha"]["stderr"] and known["measurement"]
+
+
+@pytest.mark.slow
+def test_forgetting_the_unbalance_is_not_a_measurement(unbalanced_track, capsys):
+    """--fix unbalance=0 on the unbalanced track: the balanced model's alpha is many
+    standard errors off (6.8 measured), and the track is not a measurement."""
+    from malinv.cli import main
+
+    track, missile_file = unbalanced_track
+    assert main(["fit", str(track), "--missile", str(missile_file), "--fix", "unbalance=0",
+                 "--json"]) == 0  # fmt: skip
+    wrong = json.loads(capsys.readouterr().out)
+    alpha = wrong["parameters"]["alpha"]
+    assert abs(alpha["value"] - 2e-3) > 5 * alpha["stderr"] and not wrong["measurement"]

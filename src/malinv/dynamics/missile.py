@@ -238,7 +238,8 @@ class Missile:
         return mass, cg_z, trans - mass * cg_z * cg_z, roll
 
     def with_options(self, **changes: object) -> Missile:
-        """A copy with some fields changed, e.g. ``cg_offset_m=(0.001, 0.0)``."""
+        """A copy with some fields changed, e.g. ``cg_offset_m=(0.001, 0.0)`` or
+        ``tilt_rad=(0.0, 5e-5)``."""
         return replace(self, **changes)
 
 

@@ -32,7 +32,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..dynamics.integrator import StepControl
-from ..dynamics.simulation import TWO_PI, Setup, nozzle_tracks
+from ..dynamics.simulation import Setup, nozzle_tracks
+from ..parameters import TWO_PI
 
 SCAN_CONTROL = StepControl(h_max_s=0.05, max_turn_rad=1.5)
 BASE_ALPHA_RAD = 1e-3
