@@ -66,13 +66,13 @@ def test_the_compiled_filter_equals_filterpy(extras):
     _compiled_equals_filterpy(_replay_case(extras))
 
 
-@pytest.mark.parametrize("extras", [(), ("cg_offset_x", "tilt_y")])
-def test_with_the_unbalance_fixed_or_as_states_the_compiled_filter_equals_filterpy(extras):
-    """The layout's unbalance: known (fixed, nonzero) or estimated (states), 80 samples."""
-    args = _replay_case(extras, 80, UNBALANCE)
-    assert args[1].unbalanced() and args[1].params(args[4])[4] == pytest.approx(
-        0.9 * UNBALANCE["cg_offset_x"] if extras else UNBALANCE["cg_offset_x"]
-    )
+def test_with_the_unbalance_fixed_and_as_states_the_compiled_filter_equals_filterpy():
+    """Two unbalance parameters estimated (states), the other two known (fixed, nonzero),
+    over 30 samples (the reference costs 0.1 s a sample)."""
+    args = _replay_case(("cg_offset_x", "tilt_y"), 30, UNBALANCE)
+    layout, x0 = args[1], args[4]
+    assert layout.params(x0)[4] == pytest.approx(0.9 * UNBALANCE["cg_offset_x"])
+    assert layout.params(x0)[5] == UNBALANCE["cg_offset_y"] and layout.unbalanced()
     _compiled_equals_filterpy(args)
 
 
@@ -106,7 +106,8 @@ def _compiled_equals_filterpy(args):
     np.testing.assert_allclose(fast.q_end, ref.q_end, rtol=0, atol=1e-12)
     # Dropouts are predict-only steps.
     dropouts = [k for k in (40, 41, 120, 200) if k < len(fast.nis)]
-    assert np.isnan(fast.nis[dropouts]).all() and np.isfinite(fast.nis[42])
+    assert np.isnan(fast.nis[dropouts]).all()
+    assert np.isfinite(np.delete(fast.nis, dropouts)).all()
 
 
 def test_the_covariance_stays_symmetric_and_positive_definite():

@@ -369,11 +369,6 @@ def failure(status: int, control: StepControl) -> ComputationError:
     return ComputationError(f"the compiled model failed (status {status}: {text})")
 
 
-def pointer(a: np.ndarray) -> ctypes.c_void_p:
-    """The address of a C-contiguous array's data, for the compiled driver."""
-    return a.ctypes.data_as(ctypes.c_void_p)
-
-
 def call(entry, args: ctypes.Structure) -> int:
     """Call a compiled entry point on its argument struct, so that it can be stopped.
 

@@ -21,7 +21,7 @@ import numpy as np
 from .. import units
 from ..errors import InputError, finite
 from ..parameters import TWO_PI, is_length, unit_of
-from . import integrator, model
+from . import _abi, _compiled, integrator, model
 from .integrator import DEFAULT_CONTROL, StepControl, Variant, nozzle_xy
 from .missile import Missile, load_missile
 from .start import DEFAULT_START, check_start, start_states
@@ -718,8 +718,6 @@ def state_derivative(
     setup: Setup, states: np.ndarray, t_s: np.ndarray, p: np.ndarray
 ) -> np.ndarray:
     """Model right-hand side at each sample, (n, 7); right-continuous at knots."""
-    from . import _abi, _compiled
-
     knots, coeffs = setup.segments()
     p = np.asarray(p, float)
     tau = np.asarray(t_s, float) - p[2]  # table time, exact on any clock
