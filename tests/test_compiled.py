@@ -333,3 +333,15 @@ def test_outside_a_call_the_signal_handlers_are_pythons_again(typical):
     assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
     with pytest.raises(KeyboardInterrupt):
         signal.raise_signal(signal.SIGINT)
+
+
+def test_a_prior_hours_before_the_first_sample_is_refused_not_overflowed(typical):
+    """The filter's panel buffer is sized from the largest gap between its times, in
+    64-bit arithmetic on its own clock; a prior at 0 for a log at Unix-epoch time (a gap
+    of 1.7e9 s, which overflowed an int: status 4) is refused with the gap named."""
+    args = list(_filter_case(typical, 5, 1e-3))
+    args[2] = 1.7e9 + args[2]
+    with pytest.raises(ComputationError, match=r"integrate 1.7e\+09 s between two samples"):
+        ukf.run_fast(*args)
+    done = ukf.run_fast(*args, t_start=1.7e9)  # the prior at the clock's start: fine
+    assert np.all(np.isfinite(done.x))
