@@ -65,22 +65,26 @@ def _children_cpu() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def build_times() -> tuple[float, float, float, float]:
-    """Wall and CPU time (s) of malinv's cold build, and of the same code as one unit."""
+def build_times() -> tuple[float, float, float, float, float]:
+    """Seconds to build the CasADi model, then wall and CPU time (s) of malinv's cold
+    build from it (code generation and compilation), and of the same code as one unit."""
     compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+    start = time.perf_counter()
+    _compiled.symbolic()  # built once per process, before either build
+    symbolic = time.perf_counter() - start
     with tempfile.TemporaryDirectory() as tmp:
         target = Path(tmp) / "malinv_model_bench.so"
         cpu, start = _children_cpu(), time.perf_counter()
         _compiled._compile(target, compiler)
         parallel, parallel_cpu = time.perf_counter() - start, _children_cpu() - cpu
+        cpu, start = _children_cpu(), time.perf_counter()
         one = Path(tmp) / "one.c"
         generated = _compiled._generated_source(list(_compiled.symbolic().values()), "one.c")
         one.write_text(generated + "\n" + _compiled.sources()["driver.c"])
-        cpu, start = _children_cpu(), time.perf_counter()
         subprocess.run([compiler, *_compiled._FLAGS, "-shared", str(one), "-o",
                         str(Path(tmp) / "one.so"), "-lm"], check=True)  # fmt: skip
         serial, serial_cpu = time.perf_counter() - start, _children_cpu() - cpu
-    return parallel, parallel_cpu, serial, serial_cpu
+    return symbolic, parallel, parallel_cpu, serial, serial_cpu
 
 
 def evaluations() -> list[tuple[str, float, tuple[str, ...]]]:
@@ -153,14 +157,16 @@ def watch_overhead() -> float:
 def main(argv: list[str]) -> int:
     lines = ["# The unbalance and the compiled parts", ""]
     if "--no-build" not in argv:
-        parallel, parallel_cpu, serial, serial_cpu = build_times()
+        symbolic, parallel, parallel_cpu, serial, serial_cpu = build_times()
         cores, load = os.cpu_count(), os.getloadavg()[0]
+        total = symbolic + parallel
         lines += [
             f"cold build of the compiled model, {cores} cores (load average {load:.1f}): "
-            f"{parallel:.1f} s wall ({parallel_cpu:.1f} s of compiler CPU) in "
-            f"{len(_compiled.sources()) - 1} units at once, {serial:.1f} s wall "
+            f"{total:.1f} s wall: the CasADi model {symbolic:.1f} s, then code generation and "
+            f"compilation {parallel:.1f} s ({parallel_cpu:.1f} s of compiler CPU) in "
+            f"{len(_compiled.sources()) - 1} units at once, against {serial:.1f} s "
             f"({serial_cpu:.1f} s CPU) as one unit (ratio {serial / parallel:.2f}); target "
-            f"under {BUILD_TARGET_S:g} s: " + ("PASS" if parallel < BUILD_TARGET_S else "FAIL"),
+            f"under {BUILD_TARGET_S:g} s: " + ("PASS" if total < BUILD_TARGET_S else "FAIL"),
             "",
         ]
     evals = evaluations()
