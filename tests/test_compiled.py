@@ -11,7 +11,6 @@ import subprocess
 import sys
 import textwrap
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -198,22 +197,23 @@ def _filter_case(typical, n: int, dt: float, spin: float = 5.0):
     return Setup(typical), layout, t, meas, x0, P0, np.array([1.0, 0, 0, 0]), np.eye(2) * 1e-6
 
 
-def test_one_wild_sample_ends_the_filters_compiled_loop_in_bounded_time(tmp_path):
-    """Issue 17's case: one y cell of the hot-motor log at 26000 in (a tracker that lost
-    the marker) drove the filter's state to a rate no stand reaches, and the compiled
-    loop integrated it for more than 10 minutes. The loop now stops at once (the body
-    turns faster than the step control allows) and says so."""
-    data = Path(__file__).parents[1] / "data" / "log_hot_motor.csv"
-    lines = data.read_text().splitlines()
-    cells = lines[123].split(",")
-    cells[2] = "26000"
-    lines[123] = ",".join(cells)
-    wild = tmp_path / "wild.csv"
-    wild.write_text("\n".join(lines) + "\n")
+def test_the_filters_compiled_loop_is_bounded_per_call(typical):
+    """Issue 17: one wild sample drove the filter's state to a body spinning at millions
+    of rad/s, and the compiled loop integrated it for more than 10 minutes (50 million
+    substeps allowed per step, per sigma point). A body above the step control's rate
+    now ends the pass at once, and the substeps are counted over the whole pass."""
+    args = list(_filter_case(typical, 400, 1e-3))
+    wild = args[4].copy()
+    wild[3] = 1e7  # rad/s about x': what the wild update made of the state
     started = time.perf_counter()
     with pytest.raises(ComputationError, match="turned faster than the step control allows"):
-        malinv.filter(wild)
-    assert time.perf_counter() - started < 10.0  # 2 s measured on a loaded machine
+        ukf.run_fast(*args[:4], wild, *args[5:])
+    assert time.perf_counter() - started < 1.0
+    # 400 samples of 17 sigma points need 6800 substeps at least: 2000 is too few for the
+    # pass, though every single step needs only one.
+    with pytest.raises(ComputationError, match="too many integration steps"):
+        ukf.run_fast(*args, control=StepControl(max_steps=2000))
+    assert ukf.run_fast(*args, control=StepControl(max_steps=20000)).n_steps >= 6800
 
 
 CHILD = textwrap.dedent(

@@ -226,6 +226,13 @@ class Missile:
         coeffs.flags.writeable = False
         return knots, coeffs
 
+    @property
+    def unbalance(self) -> dict[str, float]:
+        """The known unbalance by parameter name: ``cg_offset_x``, ``cg_offset_y`` (m),
+        ``tilt_x``, ``tilt_y`` (rad)."""
+        names = ("cg_offset_x", "cg_offset_y", "tilt_x", "tilt_y")
+        return dict(zip(names, (*self.cg_offset_m, *self.tilt_rad), strict=True))
+
     def at_ignition(self) -> tuple[float, float, float, float]:
         """Mass (kg), z' of the CG (m), and the central transverse and the roll inertia
         (kg m^2) at ignition (table time 0, right-continuous): what turns a balancing

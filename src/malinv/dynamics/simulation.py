@@ -102,7 +102,7 @@ class Setup:
     def unbalance(self) -> np.ndarray:
         """The missile's known unbalance: cg_offset_x, cg_offset_y (m), tilt_x, tilt_y
         (rad)."""
-        return np.array([*self.missile.cg_offset_m, *self.missile.tilt_rad], float)
+        return np.array(list(self.missile.unbalance.values()), float)
 
     @property
     def undamped(self) -> bool:

@@ -79,9 +79,10 @@ def local_fit(
     Returns the solver's :class:`~malinv.estimation.lsq.Solution` (its ``cost`` is half the sum
     of squared residuals in m^2).
     """
-    free_names, values = resolve_parameters(track, free, fixed)
+    m = load_missile(missile)
+    free_names, values = resolve_parameters(track, free, fixed, m.unbalance)
     values.update({k: float(v) for k, v in start.items() if k in free_names})
-    setup = Setup(load_missile(missile), units, inertia_rate_terms)
+    setup = Setup(m, units, inertia_rate_terms)
     problem = TrackProblem(setup, track.t, track.x, track.y, free_names, values, control)
     sigma = noise_from_differences(np.stack([track.x, track.y], axis=1))
     lower, upper = problem.bounds((-MAX_SPIN_REV_S, MAX_SPIN_REV_S))

@@ -22,7 +22,7 @@ from ..dynamics.missile import Missile, load_missile
 from ..dynamics.simulation import Setup
 from ..errors import ComputationError, InputError
 from ..io.track import Track, read_track
-from ..parameters import MAX_ALPHA_RAD, THRUST_ONLY, UNBALANCE
+from ..parameters import MAX_ALPHA_RAD, THRUST_ONLY
 from . import detection as det
 from . import goodness, logs, outliers
 from .problem import TrackProblem, check_clock, check_spin_range, resolve_parameters
@@ -92,8 +92,7 @@ def prepare(
     tr = track if isinstance(track, Track) else read_track(track)
     tr, notes = _without_outliers(tr)
     m = load_missile(logs.log_missile(tr, missile))
-    known = dict(zip(UNBALANCE, (*m.cg_offset_m, *m.tilt_rad), strict=True))
-    free_names, values = resolve_parameters(tr, free, fixed, known)
+    free_names, values = resolve_parameters(tr, free, fixed, m.unbalance)
     trigger = logs.log_ignition(tr)
     if (
         trigger is not None
