@@ -240,7 +240,7 @@ BAD = {
     ),
     "trigger not a number": (
         lambda ls: ls.__setitem__(1, "# ignition_time: soon"),
-        "metadata ignition_time: 'soon' is not a number",
+        "line 2: ignition_time = 'soon' is not a number",
     ),
 }
 

@@ -71,8 +71,8 @@ def test_round_trip_through_the_writer(tmp_path):
         ("t,x,y\n" + _rows() + "\n0.5,1,1,7", "line 27: 4 cells where the header has 3"),
         ("t;x;y\n" + _rows(fmt="{t};{x};{y}"), "separated by ';'"),
         ("t\tx\ty\n" + _rows(fmt="{t}\t{x}\t{y}"), "separated by tabs"),
-        ("t,x,y\n" + _rows() + "\n0.5,1e300,1", "x = 1e300 is out of range"),
-        ("t,x,y\n" + _rows() + "\n1e300,1,1", "t = 1e300 is out of range"),
+        ("t,x,y\n" + _rows() + "\n0.5,1e300,1", "x = 1e+300 is out of range"),
+        ("t,x,y\n" + _rows() + "\n1e300,1,1", "t = 1e+300 is out of range"),
         ("t,x,y\n" + _rows() + "\n0.5," + "1" * 200_000 + ",1", "line 27"),
         ("t, x [in,y\n" + _rows(), "is not NAME or NAME [UNIT]"),
         ("t,x,y,thrust\n" + _rows(fmt="{t},{x},{y},5"), "column thrust needs a unit"),
@@ -152,4 +152,4 @@ def test_utf16_and_devices_are_refused_with_a_hint(tmp_path, capsys):
         read_track(path)
     assert main(["fit", "/dev/zero"]) == 2
     err = capsys.readouterr().err
-    assert "/dev/zero: is not a regular file" in err and err.count("\n") == 1
+    assert "/dev/zero: is a device, not a regular file" in err and err.count("\n") == 1

@@ -35,9 +35,10 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -45,6 +46,7 @@ from .._threads import one_thread
 from ..dynamics.integrator import StepControl
 from ..dynamics.missile import Missile
 from ..errors import ComputationError, IncompleteTrack, InputError
+from ..io.columns import ColumnMap
 from ..io.track import Track, read_track
 from ..parameters import TWO_PI
 from ..presentation.reports import filter_report
@@ -53,6 +55,9 @@ from .pipeline import Outcome, Prepared, finish, prepare
 from .result import FitResult
 from .search import STAGES
 from .uncertainty import analyse
+
+if TYPE_CHECKING:
+    import pandas
 
 RECENTRE = 3.0
 SPIN_PRIOR_REV_S = 0.1  # three steps of the scan's grid
@@ -363,7 +368,7 @@ def _pass_summary(start: float, p: ukf.Pass, values: dict[str, float]) -> dict:
 
 @one_thread
 def filter(
-    log: Track | str | Path,
+    log: Track | str | Path | pandas.DataFrame,
     missile: Missile | str | None = None,
     free: tuple[str, ...] | list[str] = (),
     fixed: dict[str, float] | None = None,
@@ -371,18 +376,26 @@ def filter(
     noise: float | None = None,
     spin_range: tuple[float, float] | None = None,
     options: FilterOptions | None = None,
+    *,
+    columns: ColumnMap | Mapping[str, str] | str | None = None,
+    length_unit: str | None = None,
+    time_unit: str | None = None,
 ) -> FilterResult:
     """Replay a track or test-stand log through the unscented Kalman filter.
 
     Parameters
     ----------
     log
-        A :class:`~malinv.io.track.Track` or the path of a track CSV or log.
+        A :class:`~malinv.io.track.Track`, the path of a track or log (CSV or TDMS;
+        ``-`` for standard input), or a pandas DataFrame (as for :func:`malinv.fit`).
     missile, free, fixed, thrust, noise, spin_range
         As for :func:`malinv.fit` (the filter estimates alpha and phase together: fix
         both or neither).
     options
         :class:`FilterOptions`.
+    columns, length_unit, time_unit
+        As for :func:`malinv.fit`: other column names, and the units where the
+        source gives none.
 
     Returns
     -------
@@ -406,8 +419,9 @@ def filter(
         got = opts.implementation
         raise InputError("filter", "implementation", f"expected compiled or filterpy, got {got!r}")
     prep = prepare(
-        log, missile, free, fixed, "consistent", False, noise, spin_range, thrust, opts.control
-    )
+        log, missile, free, fixed, "consistent", False, noise, spin_range, thrust, opts.control,
+        columns, length_unit, time_unit,
+    )  # fmt: skip
     problem = prep.problem
     _check_free(problem)
     layout = _layout(prep)

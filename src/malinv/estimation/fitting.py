@@ -20,8 +20,10 @@ layer:
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -30,6 +32,7 @@ from ..dynamics.integrator import StepControl
 from ..dynamics.missile import Missile, load_missile
 from ..dynamics.simulation import Setup
 from ..errors import InputError
+from ..io.columns import ColumnMap
 from ..io.track import Track
 from ..parameters import MAX_SPIN_REV_S, canonical
 from . import lsq
@@ -37,6 +40,9 @@ from .pipeline import Outcome, finish, prepare
 from .problem import TrackProblem, resolve_parameters
 from .result import FitResult
 from .uncertainty import analyse, noise_from_differences
+
+if TYPE_CHECKING:
+    import pandas
 
 LOSSES = lsq.LOSSES
 
@@ -93,7 +99,7 @@ def local_fit(
 
 @one_thread
 def fit(
-    track: Track | str | Path,
+    track: Track | str | Path | pandas.DataFrame,
     missile: Missile | str | None = None,
     free: tuple[str, ...] | list[str] = (),
     fixed: dict[str, float] | None = None,
@@ -104,13 +110,19 @@ def fit(
     spin_range: tuple[float, float] | None = None,
     thrust: str = "auto",
     options: FitOptions | None = None,
+    *,
+    columns: ColumnMap | Mapping[str, str] | str | None = None,
+    length_unit: str | None = None,
+    time_unit: str | None = None,
 ) -> FitResult:
     """Fit the forward model to a nozzle track or a test-stand log.
 
     Parameters
     ----------
     track
-        A :class:`~malinv.io.track.Track` or a path to a track CSV.
+        A :class:`~malinv.io.track.Track`, the path of a track or log (CSV or TDMS;
+        ``-`` for standard input), or a pandas DataFrame with columns named as a
+        CSV's (``t [s]``, ``x [mm]``, ...).
     missile
         Missile (or bundled name / TOML path) that was fired; default: the log's
         ``# missile:`` line, else ``report-typical``.
@@ -143,6 +155,14 @@ def fit(
         free), and the load cell's noise is added to the covariance.
     options
         :class:`FitOptions`.
+    columns
+        For a file or DataFrame whose columns have other names: which is which, e.g.
+        ``{"t": "Time", "x": "Point 1 X [mm]", "y": "Point 1 Y [mm]"}`` (see
+        :class:`~malinv.io.columns.ColumnMap`).
+    length_unit, time_unit
+        The unit of x and y, and of t, where the file or DataFrame gives none
+        (defaults in and s). Not to be confused with ``units``, the model's
+        arithmetic.
 
     Returns
     -------
@@ -162,7 +182,7 @@ def fit(
         raise InputError("fit", "loss", f"expected one of {', '.join(LOSSES)}, got {loss!r}")
     prep = prepare(
         track, missile, free, fixed, units, inertia_rate_terms, noise, spin_range, thrust,
-        opts.control,
+        opts.control, columns, length_unit, time_unit,
     )  # fmt: skip
     problem, s = prep.problem, prep.search
     sol, fit_ok, n_starts = s.solve(loss, prep.f_scale, opts.exhaustive)

@@ -173,19 +173,10 @@ def burn_window(channel: Channel, source: str = "log") -> tuple[int, int]:
 
 
 def log_ignition(track: Track) -> float | None:
-    """The log's trigger, ``# ignition_time: T`` (s), or None."""
+    """The log's trigger, ``# ignition_time: T`` (s), or None (a Track checks the value
+    when it is made: a plain number within +-1e6 s)."""
     text = track.metadata.get("ignition_time")
-    if text is None:
-        return None
-    try:
-        value = float(text)
-    except ValueError:
-        raise InputError(
-            track.source, "metadata ignition_time", f"{text!r} is not a number"
-        ) from None
-    if not math.isfinite(value):
-        raise InputError(track.source, "metadata ignition_time", f"{text!r} is not finite")
-    return value
+    return None if text is None else float(text)
 
 
 def log_missile(track: Track, given: Missile | str | None) -> Missile | str:
@@ -225,7 +216,7 @@ def check_channels(track: Track, missile: Missile, ignition_time: float) -> None
             factor = CHANNELS["thrust"].get(thrust.unit.lower(), 1.0)
             raise InputError(
                 track.source,
-                f"line {int(thrust.lines[k])}, column thrust",
+                thrust.where(k, "thrust"),
                 f"thrust {thrust.values[k] / factor:.6g} {thrust.unit} during the burn is below "
                 "zero (a load cell's offset is near zero: check its sign and calibration)",
             )
@@ -239,7 +230,7 @@ def check_channels(track: Track, missile: Missile, ignition_time: float) -> None
                 hint = f" (an rpm reading labelled {spin.unit}?)"
             raise InputError(
                 track.source,
-                f"line {int(spin.lines[k])}, column spin",
+                spin.where(k, "spin"),
                 f"spin {spin.values[k]:.4g} rev/s is outside +-{MAX_SPIN_REV_S:g} rev/s{hint}",
             )
 

@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -21,7 +23,8 @@ from ..dynamics.integrator import StepControl
 from ..dynamics.missile import Missile, load_missile
 from ..dynamics.simulation import Setup
 from ..errors import ComputationError, InputError
-from ..io.track import Track, read_track
+from ..io.columns import ColumnMap
+from ..io.track import Track, as_track
 from ..parameters import MAX_ALPHA_RAD, THRUST_ONLY
 from . import detection as det
 from . import goodness, logs, outliers
@@ -29,6 +32,9 @@ from .problem import TrackProblem, check_clock, check_spin_range, resolve_parame
 from .result import FitResult, Solve, build_result
 from .search import Search
 from .uncertainty import Uncertainty, information_inverse, noise_from_differences
+
+if TYPE_CHECKING:
+    import pandas
 
 
 @dataclass
@@ -75,7 +81,7 @@ class Prepared:
 
 
 def prepare(
-    track: Track | str | Path,
+    track: Track | str | Path | pandas.DataFrame,
     missile: Missile | str | None,
     free: tuple[str, ...] | list[str],
     fixed: dict[str, float] | None,
@@ -85,11 +91,15 @@ def prepare(
     spin_range: tuple[float, float] | None,
     thrust: str,
     control: StepControl,
+    columns: ColumnMap | Mapping[str, str] | str | None = None,
+    length_unit: str | None = None,
+    time_unit: str | None = None,
 ) -> Prepared:
-    """Read and check a track or log, resolve its missile, thrust, ignition, spin range
+    """Read and check a track or log (a Track, a path, ``-``, a DataFrame: see
+    :func:`malinv.io.track.as_track`), resolve its missile, thrust, ignition, spin range
     and parameters, and set up the residuals and the search (arguments as for
     :func:`malinv.fit`)."""
-    tr = track if isinstance(track, Track) else read_track(track)
+    tr = as_track(track, columns=columns, length_unit=length_unit, time_unit=time_unit)
     tr, notes = _without_outliers(tr)
     m = load_missile(logs.log_missile(tr, missile))
     free_names, values = resolve_parameters(tr, free, fixed)
@@ -322,7 +332,7 @@ def _without_outliers(track: Track) -> tuple[Track, tuple[str, ...]]:
     unit, factor = track.length_unit, track.length_factor
     named = []
     for i in bad[:MAX_NAMED_OUTLIERS]:
-        where = f"line {int(track.lines[i])}" if len(track.lines) else f"sample {int(i) + 1}"
+        where = f"{track.place} {int(track.lines[i])}" if len(track.lines) else f"sample {i + 1}"
         sigmas = outliers.deviation_sigmas(track.t, track.x, track.y, int(i))
         named.append(
             f"{where} (t = {track.t[i]:.6g} s, x, y = {track.x[i] / factor:.6g}, "
