@@ -46,17 +46,23 @@ import warnings
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .errors import InputError, MalinvError, MalinvWarning
 from .parameters import PARAMETERS
 
+if TYPE_CHECKING:
+    import pandas
+
 ESTIMATORS = ("fit", "filter")
 HEAD = ("track", "status", "error")
 TAIL = ("noise_sigma", "converged", "detected", "seconds", "warnings", "measurement", "key")
 HAC = tuple(f"{name}_stderr_hac" for name in PARAMETERS)  # Newey-West, after the contract's
 COLUMNS = HEAD + tuple(c for name in PARAMETERS for c in (name, f"{name}_stderr")) + TAIL + HAC
+FLAG_COLUMNS = ("converged", "detected", "measurement")
+TEXT_COLUMNS = ("track", "status", "error", "warnings", "key")
 IN_FLIGHT_PER_WORKER = 4
 OUTSIDE_CAPACITY = 64  # workers assumed behind an outside executor (Dask)
 MAX_TRACK_BYTES = 1 << 30  # as the track reader's limit: larger files are not read
@@ -355,22 +361,43 @@ class BatchResult:
             for name, text in row.items():
                 if text == "":
                     rec[name] = None
-                elif name in ("converged", "detected", "measurement"):
+                elif name in FLAG_COLUMNS:
                     rec[name] = text == "true"
-                elif name in ("track", "status", "error", "warnings", "key"):
+                elif name in TEXT_COLUMNS:
                     rec[name] = text
                 else:
                     rec[name] = float(text)
             out.append(rec)
         return out
 
-    def to_pandas(self):
-        """A pandas DataFrame of :meth:`to_records` (pandas must be installed)."""
+    def to_pandas(self) -> pandas.DataFrame:
+        """The rows as a pandas DataFrame, one typed column per CSV column: numbers
+        ``float64`` (NaN where empty), flags nullable ``boolean``, text ``string``
+        (``<NA>`` where empty).
+
+        Raises
+        ------
+        InputError
+            If pandas is not installed (``pip install 'malinv[pandas]'``).
+        """
         try:
             import pandas as pd
         except ImportError:
-            raise ImportError("to_pandas needs pandas: pip install pandas") from None
-        return pd.DataFrame.from_records(self.to_records(), columns=list(COLUMNS))
+            raise InputError(
+                "to_pandas", None, "needs pandas: pip install 'malinv[pandas]'"
+            ) from None
+        records = self.to_records()
+        names = list(dict.fromkeys([*COLUMNS, *(name for row in self.rows for name in row)]))
+        data = {}
+        for name in names:
+            values = [rec.get(name) for rec in records]
+            if name in FLAG_COLUMNS:
+                data[name] = pd.array(values, dtype="boolean")
+            elif name in TEXT_COLUMNS:
+                data[name] = pd.array(values, dtype="string")
+            else:
+                data[name] = np.array([math.nan if v is None else v for v in values], float)
+        return pd.DataFrame(data, columns=names)
 
 
 def format_rows(rows: Iterable[dict[str, str]]) -> str:
