@@ -153,3 +153,107 @@ def test_utf16_and_devices_are_refused_with_a_hint(tmp_path, capsys):
     assert main(["fit", "/dev/zero"]) == 2
     err = capsys.readouterr().err
     assert "/dev/zero: is a device, not a regular file" in err and err.count("\n") == 1
+
+
+# Linear time, on the cases that took minutes (issue 18); the bound is generous against
+# a loaded machine, the quadratic versions took 76 s and more than 120 s.
+def _timed(call, *args):
+    import time
+
+    begin = time.perf_counter()
+    try:
+        return call(*args), time.perf_counter() - begin
+    except InputError as exc:
+        return exc, time.perf_counter() - begin
+
+
+def test_a_long_digit_cell_ending_in_a_letter_is_refused_in_linear_time():
+    text = "t,x,y\n" + _rows() + "\n0.5," + "1" * 130_000 + "a,1\n"
+    error, seconds = _timed(parse_track, text, "digits.csv")
+    assert seconds < 2.0
+    assert str(error).startswith("digits.csv: line 27, column x: x = '111") and "not a number" in (
+        str(error)
+    )
+
+
+def test_a_metadata_line_of_many_inner_spaces_is_read_in_linear_time():
+    text = "# serial: A" + " " * 150_000 + "B\n#" + " " * 150_000 + "no key\nt,x,y\n" + _rows()
+    track, seconds = _timed(parse_track, text, "spaces.csv")
+    assert seconds < 2.0
+    assert track.metadata == {"serial": "A" + " " * 150_000 + "B"}
+
+
+@pytest.mark.parametrize(
+    ("head", "needle"),
+    [
+        ("# ignition_time: 1_0\n", "line 1: ignition_time = '1_0' is not a number"),
+        ("# ignition_time: 1e300\n", "line 1: ignition_time = 1e+300 is out of range"),
+        ("# ignition_time: inf\n", "line 1: ignition_time = 'inf' is not a number"),
+        (
+            "# serial: A\n# note\n# Serial: B\n",
+            "line 3: metadata key 'serial' appears twice (lines 1 and 3)",
+        ),
+    ],
+)
+def test_metadata_is_strict(head, needle):
+    with pytest.raises(InputError) as info:
+        parse_track(head + "t,x,y\n" + _rows(), "meta.csv")
+    assert str(info.value) == f"meta.csv: {needle}"
+
+
+def test_a_semicolon_header_with_units_gets_the_delimiter_hint():
+    with pytest.raises(InputError, match="separated by ';'"):
+        parse_track("t [s];x [mm];y [mm]\n" + _rows(fmt="{t};{x};{y}"), "semi.csv")
+
+
+def test_a_cut_last_line_is_refused_or_left_out_of_a_log_being_written(tmp_path):
+    text = "t,x,y\n" + _rows() + "\n0.25,0.1"
+    with pytest.raises(InputError, match="line 27: the last line is cut short"):
+        parse_track(text, "cut.csv")
+    path = tmp_path / "live.csv"
+    path.write_text(text)
+    assert len(read_track(path, complete_lines=True)) == 25
+    # A whole last row without a line end is a file, not a cut.
+    assert len(parse_track(text + ",0.2")) == 26
+
+
+def test_only_regular_files_are_read_and_fifos_refused_without_blocking(tmp_path, monkeypatch):
+    import os
+    import threading
+
+    fifo = tmp_path / "f.csv"
+    os.mkfifo(fifo)
+    errors = []
+    reader = threading.Thread(target=lambda: errors.append(_timed(read_track, fifo)[0]))
+    reader.start()
+    reader.join(timeout=10)
+    if reader.is_alive():  # unblock it before failing
+        with open(fifo, "w"):
+            pass
+    assert not reader.is_alive(), "read_track blocked on a FIFO"
+    assert str(errors[0]).startswith(f"{fifo}: is a FIFO (a named pipe), not a regular file")
+    with pytest.raises(InputError, match="is a folder, not a file"):
+        read_track(tmp_path)
+    with pytest.raises(InputError, match="/dev/null: is a device, not a regular file"):
+        read_track("/dev/null")
+    big = tmp_path / "big.csv"
+    big.write_text("t,x,y\n" + _rows())
+    monkeypatch.setattr("malinv.io.track.MAX_BYTES", 100)
+    with pytest.raises(InputError, match=r"big.csv: is \d+ bytes: too large for a track"):
+        read_track(big)
+
+
+def test_standard_input_is_read_for_dash_and_dev_stdin(monkeypatch):
+    import io
+    import sys
+
+    text = "# serial: S\nt [ms],x [mm],y [mm]\n" + _rows(fmt="{t},{x},{y}")
+    for name in ("-", "/dev/stdin"):
+        monkeypatch.setattr(sys, "stdin", io.TextIOWrapper(io.BytesIO(text.encode())))
+        track = read_track(name)
+        assert len(track) == 25 and track.metadata == {"serial": "S"}
+        assert track.source == ("<stdin>" if name == "-" else "/dev/stdin")
+    monkeypatch.setattr(sys, "stdin", io.TextIOWrapper(io.BytesIO(text.encode())))
+    monkeypatch.setattr("malinv.io.track.MAX_BYTES", 100)
+    with pytest.raises(InputError, match="<stdin>: is 101 bytes: too large for a track"):
+        read_track("-")

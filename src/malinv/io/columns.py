@@ -208,7 +208,9 @@ def locate(
             continue
         if len(hits) > 1:
             places = ", ".join(listed[h] if qualified else f"{kind} {h + 1}" for h in hits)
-            raise InputError(source, where, f"{kind} {name!r} appears {len(hits)} times ({places})")
+            hint = ": map it as group/channel" if qualified else ""
+            problem = f"{kind} {name!r} appears {len(hits)} times ({places}){hint}"
+            raise InputError(source, where, problem)
         index = hits[0]
         file_unit = available[index][1]
         if file_unit and given_unit and file_unit != given_unit:

@@ -233,10 +233,10 @@ def read_tdms(
         if not shared:
             rows.remove(name)
             own[name] = (mine.times(len(values[name]), None if has_t else clock), values[name])
-    if incomplete:
+    if incomplete:  # a log still being written: its samples complete in every channel
         n = min(len(values[c]) for c in [base, *rows])
     for name in rows:
-        if len(values[name]) != n:
+        if len(values[name]) < n or (len(values[name]) > n and not incomplete):
             raise InputError(
                 source, labels[name], f"has {len(values[name])} samples, {labels[base]} has "
                 f"{n}, and it has no waveform timing of its own",
