@@ -6,7 +6,9 @@ The public API (imported on first use, so that a command loads only what it need
   (bundled: ``report-typical``, ``report-square-wave``);
 - :func:`simulate`, :class:`SimulationResult`: the forward model
   (``SimulationResult.to_track`` makes a synthetic track with camera noise);
-- :func:`read_track`, :class:`Track`, :func:`write_track`: nozzle tracks (CSV);
+- :func:`read_track`, :class:`Track`, :func:`write_track`: nozzle tracks and logs
+  (CSV, TDMS; ``Track.from_arrays``, ``Track.from_dataframe``); :class:`ColumnMap`,
+  :func:`read_profile`: the lab's own column names;
 - :func:`fit`, :class:`FitResult`, :class:`FitOptions`, :class:`Estimate`: estimation
   with uncertainty, detection and goodness of fit;
 - :func:`filter`, :class:`FilterResult`, :class:`FilterOptions`: the unscented Kalman
@@ -35,6 +37,7 @@ if TYPE_CHECKING:  # what type checkers and IDEs see; at run time each loads on 
     from .estimation.filtering import FilterOptions, FilterResult, filter  # noqa: F401
     from .estimation.fitting import FitOptions, fit
     from .estimation.result import Estimate, FitResult
+    from .io.columns import ColumnMap, read_profile
     from .io.track import Track, read_track, write_track
     from .planning.design import design
     from .planning.study import study
@@ -58,6 +61,8 @@ _EXPORTS = {
     "fit": "estimation.fitting",
     "Estimate": "estimation.result",
     "FitResult": "estimation.result",
+    "ColumnMap": "io.columns",
+    "read_profile": "io.columns",
     "Track": "io.track",
     "read_track": "io.track",
     "write_track": "io.track",
@@ -67,6 +72,7 @@ _EXPORTS = {
 # ``from malinv import *`` leaves the builtin ``filter`` alone: use ``malinv.filter``.
 __all__ = [
     "BatchResult",
+    "ColumnMap",
     "ComputationError",
     "Estimate",
     "FilterOptions",
@@ -84,6 +90,7 @@ __all__ = [
     "fit_many",
     "load_missile",
     "read_eng",
+    "read_profile",
     "read_track",
     "simulate",
     "study",

@@ -1,8 +1,15 @@
-"""Reading and writing: nozzle tracks and test-stand logs (CSV), and safe file output.
+"""Reading and writing: nozzle tracks and test-stand logs, and safe file output.
 
-- :mod:`.track`: the track and log CSV of CONVENTIONS.md, read in a stream, with
-  one-line errors naming the file and line;
-- :mod:`.fileio`: outputs written whole or not at all, never over an input.
+- :mod:`.track`: the :class:`~.track.Track`, the track and log CSV of CONVENTIONS.md
+  (read in a stream, with one-line errors naming the file and line), and the checks
+  every source goes through (files, arrays, DataFrames);
+- :mod:`.tdms`: TDMS logs (NI LabVIEW), with npTDMS (``malinv[tdms]``);
+- :mod:`.frames`: pandas DataFrames (imported only when one is given);
+- :mod:`.columns`: column maps and lab profiles, for the lab's own column names;
+- :mod:`.sources`: inputs opened safely (regular files and standard input, a size
+  limit, never blocking on a FIFO);
+- :mod:`.fileio`: outputs written whole or not at all, never over an input, and ``-``
+  for standard output.
 
 This layer knows files and units, not the physics.
 """

@@ -139,9 +139,16 @@ def write_all(
 
 def _copy_to_stdout(path: Path) -> None:
     sys.stdout.flush()
+    buffer = getattr(sys.stdout, "buffer", None)
+    if buffer is None:  # a text stream put in its place (a redirect inside Python)
+        try:
+            sys.stdout.write(path.read_text(encoding="utf-8"))
+        except UnicodeDecodeError:
+            raise _fail(Path(STDOUT), "is a text stream here: binary output needs a file") from None
+        return
     with open(path, "rb") as made:
-        shutil.copyfileobj(made, sys.stdout.buffer)
-    sys.stdout.buffer.flush()
+        shutil.copyfileobj(made, buffer)
+    buffer.flush()
 
 
 def atomic_write(
