@@ -55,3 +55,15 @@ def test_an_output_over_an_input_or_a_folder_is_still_refused(tmp_path):
         atomic_write_text(track, "x", inputs=[track, "-"])
     with pytest.raises(InputError, match="is a folder"):
         atomic_write_text(tmp_path, "x")
+
+
+def test_a_batch_to_dash_prints_its_csv_and_cannot_resume(tmp_path, capsys):
+    import malinv
+
+    missing = tmp_path / "missing.csv"
+    result = malinv.fit_many([missing], output="-")
+    out = capsys.readouterr().out
+    assert out == result.to_csv() and out.splitlines()[1].startswith(f"{missing},error,")
+    assert not (Path.cwd() / "-").exists()
+    with pytest.raises(InputError, match="<stdout>: resume needs a results file"):
+        malinv.fit_many([missing], output="-", resume=True)

@@ -51,6 +51,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .errors import InputError, MalinvError, MalinvWarning
+from .io.fileio import is_stdout
 from .parameters import PARAMETERS
 
 if TYPE_CHECKING:
@@ -695,7 +696,8 @@ def fit_many(
     progress
         None (quiet), True (a tqdm bar on stderr), or a callable ``(row, done, total)``.
     output
-        A CSV to append each finished row to (see the module docstring).
+        A CSV to append each finished row to (see the module docstring); ``-``
+        writes the CSV to standard output when the batch is done (no resume).
     resume
         Skip the tracks whose row ``output`` already holds.
     tracks_per_task
@@ -732,7 +734,10 @@ def fit_many(
     )  # fmt: skip
     _check(settings)
     keys = [key_of(item, settings) for item in items]
-    out = Output(output, resume) if output is not None else None
+    to_stdout = output is not None and is_stdout(output)
+    if to_stdout and resume:
+        raise InputError("<stdout>", None, "resume needs a results file, not standard output")
+    out = Output(output, resume) if output is not None and not to_stdout else None
     rows: list[dict[str, str] | None] = [None] * len(items)
     if out is not None:
         for i, key in enumerate(keys):
@@ -760,7 +765,10 @@ def fit_many(
             tick.close()
         if out is not None:
             out.finish(keys)
-    return BatchResult([r for r in rows if r is not None])
+    result = BatchResult([r for r in rows if r is not None])
+    if to_stdout:
+        result.to_csv(output)
+    return result
 
 
 def _parallel(items, keys, todo, settings, workers, executor, per_task, finished) -> None:
