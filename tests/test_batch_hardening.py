@@ -132,9 +132,10 @@ def test_fifos_devices_and_folders_are_rows_never_opened(folders, tmp_path):
     assert time.perf_counter() - started < 20
     by_name = {Path(r["track"]).name: r for r in rows}
     assert by_name["good.csv"]["status"] == "ok"
-    for name in ("fifo.csv", "zero.csv"):
+    kinds = {"fifo.csv": "a FIFO (a named pipe)", "zero.csv": "a device"}
+    for name, kind in kinds.items():
         assert by_name[name]["status"] == "error"
-        assert by_name[name]["error"] == f"{lot / name}: is not a regular file"
+        assert by_name[name]["error"] == f"{lot / name}: is {kind}, not a regular file"
     assert batch.key_of(str(lot / "fifo.csv"), batch.Settings()) != batch.key_of(
         str(good), batch.Settings()
     )

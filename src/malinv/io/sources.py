@@ -37,7 +37,7 @@ def _kind(mode: int) -> str:
     if stat.S_ISDIR(mode):
         return "is a folder, not a file"
     if stat.S_ISFIFO(mode):
-        return "is a FIFO (a named pipe), not a regular file: malinv reads files, or - for stdin"
+        return "is a FIFO (a named pipe), not a regular file"
     if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
         return "is a device, not a regular file"
     if stat.S_ISSOCK(mode):
