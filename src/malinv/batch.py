@@ -43,7 +43,7 @@ import sys
 import threading
 import time
 import warnings
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -51,6 +51,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .errors import InputError, MalinvError, MalinvWarning
+from .io.columns import ColumnMap, as_column_map
 from .io.fileio import is_stdout
 from .parameters import PARAMETERS
 
@@ -84,6 +85,7 @@ class Settings:
     spin_range: tuple[float, float] | None = None
     units: str = "consistent"
     inertia_rate_terms: bool = False
+    columns: ColumnMap | None = None
 
     def identity(self) -> str:
         """The options as text, for a track's key (a missile by its contents)."""
@@ -100,6 +102,8 @@ class Settings:
             "noise": self.noise, "spin_range": self.spin_range, "units": self.units,
             "inertia_rate_terms": self.inertia_rate_terms, "malinv": __version__,
         }  # fmt: skip
+        if self.columns is not None:  # absent without a map: earlier results keep their keys
+            options["columns"] = self.columns.text()
         return json.dumps(options, sort_keys=True)
 
     def run(self, track):
@@ -108,6 +112,8 @@ class Settings:
             "missile": self.missile, "free": self.free, "fixed": dict(self.fixed),
             "thrust": self.thrust, "noise": self.noise, "spin_range": self.spin_range,
         }  # fmt: skip
+        if self.columns is not None and isinstance(track, str | Path):
+            kwargs["columns"] = self.columns
         if self.estimator == "filter":
             from .estimation.filtering import filter as run_filter
 
@@ -306,7 +312,7 @@ def _shipped(item, key: str, settings: Settings):
     label = label_of(item)
     started = time.perf_counter()
     try:
-        track = item if isinstance(item, Track) else read_track(item)
+        track = item if isinstance(item, Track) else read_track(item, columns=settings.columns)
         missile = None
         if settings.missile is None:  # a log's own missile, maybe a file beside it
             named = log_missile(track, None)
@@ -676,6 +682,7 @@ def fit_many(
     output: str | Path | None = None,
     resume: bool = False,
     tracks_per_task: int = 1,
+    columns: ColumnMap | Mapping[str, str] | str | None = None,
 ) -> BatchResult:
     """Estimate many tracks or logs: one row each, in input order.
 
@@ -702,6 +709,9 @@ def fit_many(
         Skip the tracks whose row ``output`` already holds.
     tracks_per_task
         Tracks sent to a worker at once (more: fewer round trips on a cluster).
+    columns
+        A column map for files with other column names (as for :func:`malinv.fit`);
+        it is part of each track's key.
 
     Returns
     -------
@@ -730,7 +740,7 @@ def fit_many(
         missile = load_missile(missile)
     settings = Settings(
         estimator, missile, _names(free), _fixed(fixed), loss, thrust, noise,
-        _range(spin_range), units, inertia_rate_terms,
+        _range(spin_range), units, inertia_rate_terms, as_column_map(columns),
     )  # fmt: skip
     _check(settings)
     keys = [key_of(item, settings) for item in items]

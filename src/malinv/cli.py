@@ -18,6 +18,7 @@ import signal
 import sys
 import warnings
 from pathlib import Path
+from typing import TextIO
 
 from .errors import ComputationError, InputError, MalinvWarning
 
@@ -197,6 +198,13 @@ def _estimator_args(p: argparse.ArgumentParser, loss: bool) -> None:
         "--spin-range",
         help="LO:HI rev/s to search (default -50:50); the stand's set spin tightens detection",
     )
+    p.add_argument(
+        "--columns",
+        action="append",
+        default=[],
+        help='the file\'s names for the channels: t=Time,x="Point 1 X [mm]",y=... (repeatable)',
+    )
+    p.add_argument("--profile", help="a lab profile (TOML) whose [columns] names the channels")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -220,11 +228,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--length-unit", choices=("in", "ft", "mm", "cm", "m"), default="in")
     s.add_argument("--inertia-rates", action="store_true", help="include dI/dt terms (eqs. 14-16)")
     _units_arg(s)
-    s.add_argument("-o", "--output", required=True, help="output CSV")
+    s.add_argument("-o", "--output", required=True, help="output CSV (- for standard output)")
     s.add_argument("--json", action="store_true", help="print a JSON summary")
 
     f = sub.add_parser("fit", help="estimate alpha, phase and spin from a track CSV")
-    f.add_argument("track", help="track CSV or test-stand log")
+    f.add_argument("track", help="track or test-stand log: CSV or TDMS (- for standard input)")
     _estimator_args(f, loss=True)
     f.add_argument("--inertia-rates", action="store_true", help="include dI/dt terms (eqs. 14-16)")
     _units_arg(f)
@@ -235,7 +243,7 @@ def build_parser() -> argparse.ArgumentParser:
     flt = sub.add_parser(
         "filter", help="replay a track or test-stand log through the unscented Kalman filter"
     )
-    flt.add_argument("log", help="test-stand log or track CSV")
+    flt.add_argument("log", help="test-stand log or track: CSV or TDMS (- for standard input)")
     _estimator_args(flt, loss=False)
     flt.add_argument("--history", help="write the estimate after each sample here (CSV)")
     flt.add_argument("--json", action="store_true", help="print the result as JSON")
@@ -254,7 +262,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bt = sub.add_parser("batch", help="estimate many tracks or logs: one CSV row each")
     bt.add_argument("tracks", nargs="+", help="track or log CSVs, folders (their *.csv), globs")
-    bt.add_argument("-o", "--output", required=True, help="results CSV (one row per track)")
+    bt.add_argument(
+        "-o", "--output", required=True, help="results CSV, one row per track (- for stdout)"
+    )
     bt.add_argument("--estimator", choices=("fit", "filter"), default="fit")
     bt.add_argument("--jobs", type=_jobs, default=1, help="local worker processes")
     bt.add_argument("--scheduler", help="address of a running Dask scheduler (malinv[dask])")
@@ -365,7 +375,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             "rate": args.rate,
             "noise_sigma": {"value": args.noise, "unit": args.length_unit},
             "seed": args.seed,
-        }))  # fmt: skip
+        }), file=_console(args.output))  # fmt: skip
     return 0
 
 
@@ -384,7 +394,7 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     )
     text = dumps(result.to_dict())
     _write_outputs(args, inputs, text, figure=lambda: fit_figure(result))
-    print(text if args.json else result.report())
+    print(text if args.json else result.report(), file=_console(args.output, args.plot))
     _say_why_not(result)
     return 0
 
@@ -405,7 +415,25 @@ def _estimator_arguments(args: argparse.Namespace) -> dict:
         "noise": args.noise,
         "spin_range": parse_range(args.spin_range, "--spin-range") if args.spin_range else None,
         "thrust": args.thrust,
+        "columns": parse_columns(args.columns, args.profile),
     }
+
+
+def parse_columns(given: list[str], profile: str | None):
+    """The column map of ``--profile`` and ``--columns`` (repeated flags merged; a
+    channel given twice refused; the command line's over the profile's), or None."""
+    from .io.columns import ColumnMap, read_profile
+
+    flags = ColumnMap.parse(",".join(given), "--columns") if given else None
+    if profile is None:
+        return flags
+    return read_profile(profile).columns.merged(flags)
+
+
+def _console(*outputs: str | None) -> TextIO:
+    """Where the report goes: standard output, or standard error when an output is
+    standard output itself (``-``)."""
+    return sys.stderr if "-" in outputs else sys.stdout
 
 
 def _follow(args: argparse.Namespace, kwargs: dict):
@@ -439,7 +467,8 @@ def _cmd_filter(args: argparse.Namespace) -> int:
     text = dumps(result.to_dict())
     _write_outputs(args, inputs, text, figure=lambda: filter_figure(result),
                    history=lambda: format_history(result))  # fmt: skip
-    print(text if args.json else result.report())
+    console = _console(args.output, args.plot, args.history)
+    print(text if args.json else result.report(), file=console)
     _say_why_not(result)
     return 0
 
@@ -463,7 +492,8 @@ def _cmd_batch(args: argparse.Namespace) -> int:
     finally:
         if client is not None:
             client.close()
-    print(result.report(args.output))
+    where = "standard output" if args.output == "-" else args.output
+    print(result.report(where), file=_console(args.output))
     for line in batch_failures(result):
         print(f"malinv: failed: {line}", file=sys.stderr)
     return 1 if result.failed else 0
@@ -560,7 +590,7 @@ def _cmd_design(args: argparse.Namespace) -> int:
     )
     text = dumps(result.to_dict())
     _write_outputs(args, [args.missile], text, figure=lambda: design_figure(result))
-    print(text if args.json else result.report())
+    print(text if args.json else result.report(), file=_console(args.output, args.plot))
     return 0
 
 
@@ -596,7 +626,7 @@ def _cmd_study(args: argparse.Namespace) -> int:
             client.close()
     text = dumps(result.to_dict())
     _write_outputs(args, [args.missile], text)
-    print(text if args.json else result.report())
+    print(text if args.json else result.report(), file=_console(args.output))
     return 0
 
 

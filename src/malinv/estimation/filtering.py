@@ -46,7 +46,8 @@ from .._threads import one_thread
 from ..dynamics.integrator import StepControl
 from ..dynamics.missile import Missile
 from ..errors import ComputationError, IncompleteTrack, InputError
-from ..io.columns import ColumnMap
+from ..io.columns import ColumnMap, as_column_map
+from ..io.sources import is_stdin
 from ..io.track import Track, read_track
 from ..parameters import TWO_PI
 from ..presentation.reports import filter_report
@@ -594,7 +595,11 @@ class Follow:
         cure (not a track at all).
     """
 
-    def __init__(self, log: str | Path, timeout: float, poll: float, options: dict) -> None:
+    def __init__(
+        self, log: str | Path, timeout: float, poll: float, options: dict, columns=None
+    ) -> None:
+        if is_stdin(log):
+            raise InputError("follow", "log", "needs a file that grows, not standard input")
         for name, value in (("timeout", timeout), ("poll", poll)):
             if not (math.isfinite(value) and value > 0):
                 raise InputError("follow", name, f"must be a positive number of seconds, "
@@ -603,6 +608,7 @@ class Follow:
         self.timeout = float(timeout)
         self.poll = float(poll)
         self.options = options
+        self.columns = as_column_map(columns)
 
     def __iter__(self) -> Iterator[FollowUpdate]:
         last_size, last_run, cost = -1, -math.inf, 0.0
@@ -623,7 +629,7 @@ class Follow:
                 deadline = now + self.timeout
                 result = None
                 try:
-                    track = read_track(self.path, complete_lines=True) if size >= 0 else None
+                    track = self._read() if size >= 0 else None
                     if track is not None:
                         why = _before_ignition(track, self.options)
                         if not why:
@@ -643,9 +649,12 @@ class Follow:
                 waiting = "" if result is not None else why
             time.sleep(self.poll)
 
+    def _read(self) -> Track:
+        return read_track(self.path, complete_lines=True, columns=self.columns)
+
     def result(self) -> FilterResult:
         """The filter's result for every complete line of the log as it is now."""
-        return filter(read_track(self.path, complete_lines=True), **self.options)
+        return filter(self._read(), **self.options)
 
 
 FOLLOW_BURN_S = 0.02  # the burn a live estimate waits for after the ignition
@@ -690,6 +699,7 @@ def follow(
     noise: float | None = None,
     spin_range: tuple[float, float] | None = None,
     options: FilterOptions | None = None,
+    columns: ColumnMap | Mapping[str, str] | str | None = None,
 ) -> Follow:
     """Filter a test-stand log while it is being written (``malinv filter --follow``).
 
@@ -701,7 +711,7 @@ def follow(
         Seconds without a change to the file after which the iteration ends.
     poll
         Seconds between looks at the file.
-    missile, free, fixed, thrust, noise, spin_range, options
+    missile, free, fixed, thrust, noise, spin_range, options, columns
         As for :func:`filter`.
 
     Returns
@@ -721,7 +731,7 @@ def follow(
         "missile": missile, "free": free, "fixed": fixed, "thrust": thrust, "noise": noise,
         "spin_range": spin_range, "options": options,
     }  # fmt: skip
-    return Follow(log, timeout, poll, kwargs)
+    return Follow(log, timeout, poll, kwargs, columns)
 
 
 def _theta(layout: ukf.Layout, free: tuple[str, ...]) -> list[int]:

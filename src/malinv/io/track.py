@@ -57,6 +57,7 @@ LIMITS = {"thrust": MAX_THRUST_N, "spin": MAX_SPIN_REV_S}
 NUMERIC_METADATA = ("ignition_time",)
 _NUMBER = re.compile(r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?")
 _KEY = re.compile(r"[A-Za-z_][\w-]*")
+_MAP_HINT = "; a column map names other columns (--columns t=Time,x=...,y=...)"
 
 
 def parse_number(text: str) -> float | None:
@@ -580,7 +581,7 @@ def _header(
             source,
             where,
             f"header lacks column(s) {', '.join(missing)} (need t, x, y; got "
-            f"{', '.join(c.strip() for c in cells)[:200]}){hint}",
+            f"{', '.join(c.strip() for c in cells)[:200]}){hint or _MAP_HINT}",
         )
     index = {channel: i for channel, (i, _) in found.items()}
     unit_of = {channel: unit for channel, (_, unit) in found.items()}
