@@ -638,7 +638,7 @@ def _parse(
     reader = csv.reader(lines)
     number = start + 1
     failure: InputError | None = None
-    short = False
+    cut = False  # the last row: fewer cells than the header and no line end
     try:
         for row in reader:
             number = start + 1 + reader.line_num
@@ -652,7 +652,7 @@ def _parse(
                     + _delimiter_hint(",".join(row)),
                 )
                 break
-            short = len(row) < width
+            cut = len(row) < width and not lines.last.endswith(("\n", "\r"))
             values = []
             for name, i in zip(wanted, positions, strict=True):
                 text = row[i].strip() if i < len(row) else ""
@@ -664,7 +664,7 @@ def _parse(
                     continue
                 value = parse_number(text)
                 if value is None:
-                    failure = _not_a_number(source, number, name, text)
+                    failure = _not_a_number(source, number, name, text, labels[name])
                     break
                 values.append(value)
             if failure is not None:
@@ -679,7 +679,7 @@ def _parse(
         failure = InputError(source, f"line {number + 1}", f"cannot read the row: {exc}")
     except UnicodeDecodeError as exc:
         raise InputError(source, f"line {number + 1}", f"not UTF-8 text ({exc.reason})") from None
-    if failure is None and short and lines.last and not lines.last.endswith(("\n", "\r")):
+    if failure is None and cut:
         failure = InputError(
             source,
             f"line {number}",
@@ -698,8 +698,8 @@ def _parse(
     return _assemble(source, data, unit_of, places, "line", labels, metadata, extras)
 
 
-def _not_a_number(source: str, line: int, name: str, text: str) -> InputError:
-    where = f"line {line}" if name == "t" else f"line {line}, column {name}"
+def _not_a_number(source: str, line: int, name: str, text: str, label: str) -> InputError:
+    where = f"line {line}" if name == "t" else f"line {line}, {label}"
     hint = ""
     head, comma, tail = text.partition(",")
     if comma and head.lstrip("+-").isdigit() and tail.isdigit():
