@@ -10,11 +10,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import malinv
 from malinv import InputError, Track
 from malinv.io.columns import ColumnMap, read_profile
-from malinv.io.track import parse_track, read_track
+from malinv.io.track import parse_track, read_track, write_log
 
 DATA = Path(__file__).parents[1] / "data"
 MM = 1e-3
@@ -254,3 +256,60 @@ def test_a_batch_is_a_typed_dataframe(monkeypatch):
     monkeypatch.setitem(sys.modules, "pandas", None)
     with pytest.raises(InputError, match=r"needs pandas: pip install 'malinv\[pandas\]'"):
         result.to_pandas()
+
+
+@settings(derandomize=True, deadline=None, max_examples=15)
+@given(
+    st.lists(
+        st.tuples(
+            st.floats(1e-4, 0.1),
+            st.one_of(st.none(), st.floats(-100, 100)),
+            st.floats(-100, 100),
+            st.one_of(st.none(), st.floats(0, 1e4)),
+        ),
+        min_size=20,
+        max_size=60,
+    ),
+    st.sampled_from(["in", "mm", "m"]),
+    st.sampled_from(["s", "ms"]),
+)
+def test_a_csv_its_dataframe_and_its_arrays_are_the_same_track(samples, length, time):
+    """Every source goes through the same checks to the same Track: position dropouts,
+    a channel's own dropouts, units."""
+    t = np.cumsum([s[0] for s in samples])
+    x = np.array([np.nan if s[1] is None else s[1] for s in samples])
+    y = np.array([s[2] for s in samples])
+    thrust = np.array([np.nan if s[3] is None else s[3] for s in samples])
+    lines = [f"t [{time}],x [{length}],y [{length}],thrust [N]"]
+    for row in zip(t, x, y, thrust, strict=True):
+        lines.append(",".join("" if np.isnan(v) else repr(float(v)) for v in row))
+    try:
+        from_csv = parse_track("\n".join(lines) + "\n", "s")
+    except InputError as exc:  # too few valid samples: every source says so
+        with pytest.raises(InputError, match=re.escape(exc.problem)):
+            Track.from_arrays(t, x, y, length_unit=length, time_unit=time)
+        return
+    frame = pd.DataFrame({lines[0].split(",")[k]: v for k, v in enumerate((t, x, y, thrust))})
+    from_arrays = Track.from_arrays(t, x, y, length_unit=length, time_unit=time, thrust=thrust,
+                                    thrust_unit="N", source="s")  # fmt: skip
+    for other in (Track.from_dataframe(frame, source="s"), from_arrays):
+        for name in ("t", "x", "y"):
+            np.testing.assert_array_equal(getattr(other, name), getattr(from_csv, name))
+        assert other.n_dropouts == from_csv.n_dropouts == int(np.isnan(x).sum())
+        a, b = other.channels["thrust"], from_csv.channels["thrust"]
+        np.testing.assert_array_equal(a.t, b.t)
+        np.testing.assert_array_equal(a.values, b.values)
+        assert a.n_dropouts == b.n_dropouts == int(np.isnan(thrust).sum())
+
+
+def test_write_log_keeps_a_channels_sample_at_a_camera_dropout(tmp_path):
+    n = 30
+    t, x = np.arange(n) * 0.01, np.arange(n) * 1e-3
+    x[5] = np.nan
+    thrust = np.arange(n) * 10.0 + 1.0
+    log = Track.from_arrays(t, x, x * 0 + 0.1, thrust=thrust, thrust_unit="N")
+    assert log.n_dropouts == 1 and 0.05 in log.channels["thrust"].t
+    back = read_track(write_log(tmp_path / "log.csv", log))
+    np.testing.assert_array_equal(back.t, log.t)
+    assert back.n_dropouts == 1 and back.dropout_lines == (7,)
+    np.testing.assert_allclose(back.channels["thrust"].values, thrust, rtol=1e-8)
