@@ -410,7 +410,7 @@ def test_follow_keeps_the_data_so_far_after_ctrl_c(tmp_path, monkeypatch, capsys
 
 def test_follow_waits_for_a_file_that_has_no_header_yet(tmp_path, capsys):
     live = tmp_path / "live.csv"
-    live.write_text("# missile: report-typical\n")
+    live.write_text("# the stand is starting\n")  # (a metadata key may not come twice)
     writer = _writer(DATA / "log_hot_motor.csv", live, 4, 0.3, "ab")
     writer.start()
     assert main(["filter", str(live), "--follow", "--timeout", "1.5"]) == 0
