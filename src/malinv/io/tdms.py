@@ -34,7 +34,7 @@ import numpy as np
 from .. import units
 from ..errors import InputError
 from .columns import ColumnMap, locate
-from .track import TIME_UNITS, Track, _assemble, check_metadata, check_units
+from .samples import TIME_UNITS, Track, assemble, check_metadata, check_units
 
 TWO_TO_MINUS_64 = 2.0**-64
 
@@ -257,4 +257,4 @@ def read_tdms(
         text = _property_text(value, name, None if has_t else clock, source)
         check_metadata(name, text, source, f"file property {key}")
         metadata[name], original[name] = text, str(key)
-    return _assemble(source, data, unit_of, np.arange(n), "sample", labels, metadata, {}, own)
+    return assemble(source, data, unit_of, np.arange(n), "sample", labels, metadata, {}, own)
