@@ -43,20 +43,28 @@ import sys
 import threading
 import time
 import warnings
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .errors import InputError, MalinvError, MalinvWarning
+from .io.columns import ColumnMap, as_column_map
+from .io.fileio import is_stdout
 from .parameters import PARAMETERS
+
+if TYPE_CHECKING:
+    import pandas
 
 ESTIMATORS = ("fit", "filter")
 HEAD = ("track", "status", "error")
 TAIL = ("noise_sigma", "converged", "detected", "seconds", "warnings", "measurement", "key")
 HAC = tuple(f"{name}_stderr_hac" for name in PARAMETERS)  # Newey-West, after the contract's
 COLUMNS = HEAD + tuple(c for name in PARAMETERS for c in (name, f"{name}_stderr")) + TAIL + HAC
+FLAG_COLUMNS = ("converged", "detected", "measurement")
+TEXT_COLUMNS = ("track", "status", "error", "warnings", "key")
 IN_FLIGHT_PER_WORKER = 4
 OUTSIDE_CAPACITY = 64  # workers assumed behind an outside executor (Dask)
 MAX_TRACK_BYTES = 1 << 30  # as the track reader's limit: larger files are not read
@@ -77,6 +85,7 @@ class Settings:
     spin_range: tuple[float, float] | None = None
     units: str = "consistent"
     inertia_rate_terms: bool = False
+    columns: ColumnMap | None = None
 
     def identity(self) -> str:
         """The options as text, for a track's key (a missile by its contents)."""
@@ -93,6 +102,8 @@ class Settings:
             "noise": self.noise, "spin_range": self.spin_range, "units": self.units,
             "inertia_rate_terms": self.inertia_rate_terms, "malinv": __version__,
         }  # fmt: skip
+        if self.columns is not None:  # absent without a map: earlier results keep their keys
+            options["columns"] = self.columns.text()
         return json.dumps(options, sort_keys=True)
 
     def run(self, track):
@@ -101,6 +112,8 @@ class Settings:
             "missile": self.missile, "free": self.free, "fixed": dict(self.fixed),
             "thrust": self.thrust, "noise": self.noise, "spin_range": self.spin_range,
         }  # fmt: skip
+        if self.columns is not None and isinstance(track, str | Path):
+            kwargs["columns"] = self.columns
         if self.estimator == "filter":
             from .estimation.filtering import filter as run_filter
 
@@ -299,7 +312,7 @@ def _shipped(item, key: str, settings: Settings):
     label = label_of(item)
     started = time.perf_counter()
     try:
-        track = item if isinstance(item, Track) else read_track(item)
+        track = item if isinstance(item, Track) else read_track(item, columns=settings.columns)
         missile = None
         if settings.missile is None:  # a log's own missile, maybe a file beside it
             named = log_missile(track, None)
@@ -355,22 +368,43 @@ class BatchResult:
             for name, text in row.items():
                 if text == "":
                     rec[name] = None
-                elif name in ("converged", "detected", "measurement"):
+                elif name in FLAG_COLUMNS:
                     rec[name] = text == "true"
-                elif name in ("track", "status", "error", "warnings", "key"):
+                elif name in TEXT_COLUMNS:
                     rec[name] = text
                 else:
                     rec[name] = float(text)
             out.append(rec)
         return out
 
-    def to_pandas(self):
-        """A pandas DataFrame of :meth:`to_records` (pandas must be installed)."""
+    def to_pandas(self) -> pandas.DataFrame:
+        """The rows as a pandas DataFrame, one typed column per CSV column: numbers
+        ``float64`` (NaN where empty), flags nullable ``boolean``, text ``string``
+        (``<NA>`` where empty).
+
+        Raises
+        ------
+        InputError
+            If pandas is not installed (``pip install 'malinv[pandas]'``).
+        """
         try:
             import pandas as pd
         except ImportError:
-            raise ImportError("to_pandas needs pandas: pip install pandas") from None
-        return pd.DataFrame.from_records(self.to_records(), columns=list(COLUMNS))
+            raise InputError(
+                "to_pandas", None, "needs pandas: pip install 'malinv[pandas]'"
+            ) from None
+        records = self.to_records()
+        names = list(dict.fromkeys([*COLUMNS, *(name for row in self.rows for name in row)]))
+        data = {}
+        for name in names:
+            values = [rec.get(name) for rec in records]
+            if name in FLAG_COLUMNS:
+                data[name] = pd.array(values, dtype="boolean")
+            elif name in TEXT_COLUMNS:
+                data[name] = pd.array(values, dtype="string")
+            else:
+                data[name] = np.array([math.nan if v is None else v for v in values], float)
+        return pd.DataFrame(data, columns=names)
 
 
 def format_rows(rows: Iterable[dict[str, str]]) -> str:
@@ -648,6 +682,7 @@ def fit_many(
     output: str | Path | None = None,
     resume: bool = False,
     tracks_per_task: int = 1,
+    columns: ColumnMap | Mapping[str, str] | str | None = None,
 ) -> BatchResult:
     """Estimate many tracks or logs: one row each, in input order.
 
@@ -668,11 +703,15 @@ def fit_many(
     progress
         None (quiet), True (a tqdm bar on stderr), or a callable ``(row, done, total)``.
     output
-        A CSV to append each finished row to (see the module docstring).
+        A CSV to append each finished row to (see the module docstring); ``-``
+        writes the CSV to standard output when the batch is done (no resume).
     resume
         Skip the tracks whose row ``output`` already holds.
     tracks_per_task
         Tracks sent to a worker at once (more: fewer round trips on a cluster).
+    columns
+        A column map for files with other column names (as for :func:`malinv.fit`);
+        it is part of each track's key.
 
     Returns
     -------
@@ -701,11 +740,14 @@ def fit_many(
         missile = load_missile(missile)
     settings = Settings(
         estimator, missile, _names(free), _fixed(fixed), loss, thrust, noise,
-        _range(spin_range), units, inertia_rate_terms,
+        _range(spin_range), units, inertia_rate_terms, as_column_map(columns),
     )  # fmt: skip
     _check(settings)
     keys = [key_of(item, settings) for item in items]
-    out = Output(output, resume) if output is not None else None
+    to_stdout = output is not None and is_stdout(output)
+    if to_stdout and resume:
+        raise InputError("<stdout>", None, "resume needs a results file, not standard output")
+    out = Output(output, resume) if output is not None and not to_stdout else None
     rows: list[dict[str, str] | None] = [None] * len(items)
     if out is not None:
         for i, key in enumerate(keys):
@@ -733,7 +775,10 @@ def fit_many(
             tick.close()
         if out is not None:
             out.finish(keys)
-    return BatchResult([r for r in rows if r is not None])
+    result = BatchResult([r for r in rows if r is not None])
+    if to_stdout:
+        result.to_csv(output)
+    return result
 
 
 def _parallel(items, keys, todo, settings, workers, executor, per_task, finished) -> None:

@@ -35,9 +35,10 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -45,6 +46,8 @@ from .._threads import one_thread
 from ..dynamics.integrator import StepControl
 from ..dynamics.missile import Missile
 from ..errors import ComputationError, IncompleteTrack, InputError
+from ..io.columns import ColumnMap, as_column_map
+from ..io.sources import is_stdin
 from ..io.track import Track, read_track
 from ..parameters import TWO_PI
 from ..presentation.reports import filter_report
@@ -53,6 +56,9 @@ from .pipeline import Outcome, Prepared, finish, prepare
 from .result import FitResult
 from .search import STAGES
 from .uncertainty import analyse
+
+if TYPE_CHECKING:
+    import pandas
 
 RECENTRE = 3.0
 SPIN_PRIOR_REV_S = 0.1  # three steps of the scan's grid
@@ -369,7 +375,7 @@ def _pass_summary(start: float, p: ukf.Pass, values: dict[str, float]) -> dict:
 
 @one_thread
 def filter(
-    log: Track | str | Path,
+    log: Track | str | Path | pandas.DataFrame,
     missile: Missile | str | None = None,
     free: tuple[str, ...] | list[str] = (),
     fixed: dict[str, float] | None = None,
@@ -377,18 +383,26 @@ def filter(
     noise: float | None = None,
     spin_range: tuple[float, float] | None = None,
     options: FilterOptions | None = None,
+    *,
+    columns: ColumnMap | Mapping[str, str] | str | None = None,
+    length_unit: str | None = None,
+    time_unit: str | None = None,
 ) -> FilterResult:
     """Replay a track or test-stand log through the unscented Kalman filter.
 
     Parameters
     ----------
     log
-        A :class:`~malinv.io.track.Track` or the path of a track CSV or log.
+        A :class:`~malinv.io.track.Track`, the path of a track or log (CSV or TDMS;
+        ``-`` for standard input), or a pandas DataFrame (as for :func:`malinv.fit`).
     missile, free, fixed, thrust, noise, spin_range
         As for :func:`malinv.fit` (the filter estimates alpha and phase together: fix
         both or neither).
     options
         :class:`FilterOptions`.
+    columns, length_unit, time_unit
+        As for :func:`malinv.fit`: other column names, and the units where the
+        source gives none.
 
     Returns
     -------
@@ -412,8 +426,9 @@ def filter(
         got = opts.implementation
         raise InputError("filter", "implementation", f"expected compiled or filterpy, got {got!r}")
     prep = prepare(
-        log, missile, free, fixed, "consistent", False, noise, spin_range, thrust, opts.control
-    )
+        log, missile, free, fixed, "consistent", False, noise, spin_range, thrust, opts.control,
+        columns, length_unit, time_unit,
+    )  # fmt: skip
     problem = prep.problem
     _check_free(problem)
     layout = _layout(prep)
@@ -586,7 +601,11 @@ class Follow:
         cure (not a track at all).
     """
 
-    def __init__(self, log: str | Path, timeout: float, poll: float, options: dict) -> None:
+    def __init__(
+        self, log: str | Path, timeout: float, poll: float, options: dict, columns=None
+    ) -> None:
+        if is_stdin(log):
+            raise InputError("follow", "log", "needs a file that grows, not standard input")
         for name, value in (("timeout", timeout), ("poll", poll)):
             if not (math.isfinite(value) and value > 0):
                 raise InputError("follow", name, f"must be a positive number of seconds, "
@@ -595,6 +614,7 @@ class Follow:
         self.timeout = float(timeout)
         self.poll = float(poll)
         self.options = options
+        self.columns = as_column_map(columns)
 
     def __iter__(self) -> Iterator[FollowUpdate]:
         last_size, last_run, cost = -1, -math.inf, 0.0
@@ -615,7 +635,7 @@ class Follow:
                 deadline = now + self.timeout
                 result = None
                 try:
-                    track = read_track(self.path, complete_lines=True) if size >= 0 else None
+                    track = self._read() if size >= 0 else None
                     if track is not None:
                         why = _before_ignition(track, self.options)
                         if not why:
@@ -635,9 +655,12 @@ class Follow:
                 waiting = "" if result is not None else why
             time.sleep(self.poll)
 
+    def _read(self) -> Track:
+        return read_track(self.path, complete_lines=True, columns=self.columns)
+
     def result(self) -> FilterResult:
         """The filter's result for every complete line of the log as it is now."""
-        return filter(read_track(self.path, complete_lines=True), **self.options)
+        return filter(self._read(), **self.options)
 
 
 FOLLOW_BURN_S = 0.02  # the burn a live estimate waits for after the ignition
@@ -682,6 +705,7 @@ def follow(
     noise: float | None = None,
     spin_range: tuple[float, float] | None = None,
     options: FilterOptions | None = None,
+    columns: ColumnMap | Mapping[str, str] | str | None = None,
 ) -> Follow:
     """Filter a test-stand log while it is being written (``malinv filter --follow``).
 
@@ -693,7 +717,7 @@ def follow(
         Seconds without a change to the file after which the iteration ends.
     poll
         Seconds between looks at the file.
-    missile, free, fixed, thrust, noise, spin_range, options
+    missile, free, fixed, thrust, noise, spin_range, options, columns
         As for :func:`filter`.
 
     Returns
@@ -713,7 +737,7 @@ def follow(
         "missile": missile, "free": free, "fixed": fixed, "thrust": thrust, "noise": noise,
         "spin_range": spin_range, "options": options,
     }  # fmt: skip
-    return Follow(log, timeout, poll, kwargs)
+    return Follow(log, timeout, poll, kwargs, columns)
 
 
 def _theta(layout: ukf.Layout, free: tuple[str, ...]) -> list[int]:
