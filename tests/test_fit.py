@@ -193,7 +193,7 @@ def test_cli_text_json_output_and_plot(tmp_path, capsys):
         (["--fix", "=3"], "--fix: expected NAME=VALUE"),
         (["--fix", "alpha=-0.003"], "alpha = -0.003 rad is outside"),
         (["--fix", "thrust_scale=-1"], "thrust_scale = -1 is outside"),
-        (["--fix", "offset=1e300"], "offset_x = 1e+300 is out of range"),
+        (["--fix", "offset=1e300"], "offset_x = 1e+300 is outside +-1e+06"),
         (["--free", "thrust_scale", "--fix", "thrust_scale=1"], "both free and fixed"),
         (["--loss", "cauchy"], "--loss"),
         (["--missile", "nowhere.toml"], "nowhere.toml"),

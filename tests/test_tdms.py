@@ -200,7 +200,7 @@ def test_waveform_timing_must_agree_and_be_positive(tmp_path):
     ("props", "needle"),
     [
         ({"ignition_time": "1_0"}, "file property ignition_time: ignition_time = '1_0' is not a"),
-        ({"ignition_time": 1e300}, "ignition_time = 1e+300 is out of range"),
+        ({"ignition_time": 1e300}, "ignition_time = 1e+300 s is outside +-1e+10 s"),
         ({"serial": "A", "Serial": "B"}, "file property 'Serial': is the same key as 'serial'"),
         ({"ignition_time": TdmsTimestamp(3_900_000_000, 0)}, "channel x has no wf_start_time"),
     ],

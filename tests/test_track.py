@@ -187,7 +187,7 @@ def test_a_metadata_line_of_many_inner_spaces_is_read_in_linear_time():
     ("head", "needle"),
     [
         ("# ignition_time: 1_0\n", "line 1: ignition_time = '1_0' is not a number"),
-        ("# ignition_time: 1e300\n", "line 1: ignition_time = 1e+300 is out of range"),
+        ("# ignition_time: 1e300\n", "line 1: ignition_time = 1e+300 s is outside +-1e+10 s"),
         ("# ignition_time: inf\n", "line 1: ignition_time = 'inf' is not a number"),
         (
             "# serial: A\n# note\n# Serial: B\n",

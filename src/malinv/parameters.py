@@ -43,6 +43,8 @@ THRUST_SCALE_RANGE = (0.05, 20.0)
 IGNITION_MARGIN_S = 1.0  # the ignition may precede the first sample by this much
 MAX_CG_OFFSET_M = 0.05  # 5 cm off the axis: no balanced-by-design missile is that far out
 MAX_TILT_RAD = 0.05  # 3 degrees of principal-axis tilt
+MAX_CLOCK_S = 1e10  # a clock reading: Unix epoch seconds reach it in the year 2286
+MAX_OFFSET = 1e6  # a track offset, in the reporting length unit
 TWO_PI = 2.0 * math.pi
 
 
@@ -116,8 +118,12 @@ def check_value(
     if name == "thrust_scale" and not THRUST_SCALE_RANGE[0] <= number <= THRUST_SCALE_RANGE[1]:
         lo, hi = THRUST_SCALE_RANGE
         raise InputError(source, where, f"thrust_scale = {number:g} is outside [{lo:g}, {hi:g}]")
-    if name in ("ignition_time", "offset_x", "offset_y") and abs(number) > 1e6:
-        raise InputError(source, where, f"{name} = {number:g} is out of range")
+    if name == "ignition_time" and abs(number) > MAX_CLOCK_S:
+        raise InputError(
+            source, where, f"ignition_time = {number:g} s is outside +-{MAX_CLOCK_S:g} s"
+        )
+    if name in ("offset_x", "offset_y") and abs(number) > MAX_OFFSET:
+        raise InputError(source, where, f"{name} = {number:g} is outside +-{MAX_OFFSET:g}")
     if name in ("cg_offset_x", "cg_offset_y") and length_m is not None:
         if abs(number) * length_m > MAX_CG_OFFSET_M:
             limit = MAX_CG_OFFSET_M / length_m

@@ -271,7 +271,8 @@ def _layout(prep: Prepared) -> ukf.Layout:
 def _prior(
     layout: ukf.Layout, free: tuple[str, ...], centre: dict[str, float], sd: dict[str, float]
 ) -> _Prior:
-    """The prior at t = 0: hanging at rest, spinning."""
+    """The prior at the track's first sample (the start state's time): hanging at
+    rest, spinning."""
     n = layout.n
     x0 = np.zeros(n)
     var = np.zeros(n)
@@ -444,8 +445,8 @@ def filter(
         prior = _prior(layout, problem.free, centre, sd)
         R = np.eye(2) * sigma_m**2
         t, z = tr.t[::stride], meas[::stride]
-        done = runner(problem.setup, layout, t, z, prior.x0, prior.P0, q0, R, opts.tuning, 0.0,
-                      opts.control)  # fmt: skip
+        done = runner(problem.setup, layout, t, z, prior.x0, prior.P0, q0, R, opts.tuning,
+                      problem.t0, opts.control)  # fmt: skip
         priors[id(done)] = prior
         return done
 

@@ -38,7 +38,9 @@ class TrackProblem:
     """Residuals and Jacobian of the track fit in the free parameters.
 
     Lengths are in metres inside; the residual vector is ``[x_model - x; y_model - y]``
-    (offsets included).
+    (offsets included). The start state is at the track's first sample (``t0``): for a
+    track whose clock starts at 0 that is CONVENTIONS' t = 0, and a clock that starts
+    anywhere else (a camera's, Unix epoch time) gives the same answers.
 
     Parameters
     ----------
@@ -66,6 +68,7 @@ class TrackProblem:
     ) -> None:
         self.setup = setup
         self.t = t_s
+        self.t0 = float(t_s[0]) if len(t_s) else 0.0
         self.n = len(t_s)
         self.data = np.concatenate([x_m, y_m])
         self.free = list(free)
@@ -97,8 +100,9 @@ class TrackProblem:
     def _rows(self, v: dict[str, float], jacobian: bool):
         try:
             return nozzle_rows(
-                self.setup, v, self.t, self.directions if jacobian else (), self.control
-            )
+                self.setup, v, self.t, self.directions if jacobian else (), self.control,
+                self.t0,
+            )  # fmt: skip
         except ComputationError as exc:
             raise FloatingPointError(str(exc)) from None
 

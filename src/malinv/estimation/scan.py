@@ -255,6 +255,8 @@ class Scanner:
         Whether the ignition time is free (on an ideal stand: every delay is tried).
     grid_cap
         Most points of the uniform grid of the delay scan.
+    t0_s
+        Time of the start state (the track's first sample), s.
     """
 
     def __init__(
@@ -268,8 +270,10 @@ class Scanner:
         burn_s: float,
         ignition_free: bool = False,
         grid_cap: int = 4096,
+        t0_s: float = 0.0,
     ) -> None:
         self.setup = setup
+        self.t0 = float(t0_s)
         self.t = t_s
         self.free = free
         self.values = dict(values)
@@ -329,7 +333,9 @@ class Scanner:
         """Templates (m, k, n) at the samples, one per trial ignition."""
         out = []
         for t_ign in self.ignition_times:
-            xy = nozzle_tracks(self.setup, self._params(spins, t_ign), self.t, SCAN_CONTROL)
+            xy = nozzle_tracks(
+                self.setup, self._params(spins, t_ign), self.t, SCAN_CONTROL, self.t0
+            )
             out.append(xy[..., 0] + 1j * xy[..., 1])
         return np.stack(out, axis=1)
 
@@ -367,7 +373,7 @@ class Scanner:
         xy = nozzle_tracks(self.setup, self._params(spins, 0.0), grid, SCAN_CONTROL)
         b = xy[..., 0] + 1j * xy[..., 1]  # (m, K): ignition 0
         idx = self.shifts % size
-        times = self.ignition_times[None, :]
+        times = self.ignition_times[None, :] - self.t0  # the body's roll since the start
 
         def xcorr(f_signal: np.ndarray, seq: np.ndarray) -> np.ndarray:
             """sum_k signal[k + shift] seq[k] at every shift."""

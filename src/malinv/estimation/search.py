@@ -109,7 +109,7 @@ class Search:
         p = self.problem
         return scan.Scanner(
             p.setup, p.t[index], self.z[index], p.free, p.values, self.ignitions, self.burn,
-            self.ignition_free, grid_cap,
+            self.ignition_free, grid_cap, p.t0,
         )  # fmt: skip
 
     def burn_window(self) -> tuple[float, float]:
