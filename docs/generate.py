@@ -33,7 +33,6 @@ import shlex
 import shutil
 import sys
 import tempfile
-import traceback
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -78,8 +77,10 @@ def _run_python(code: str) -> str:
     with contextlib.redirect_stdout(out):
         try:
             exec(compile(code, "<doc>", "exec"), {"__name__": "__doc__"})
-        except Exception:  # the doc shows the error: it must be fixed, not hidden
-            traceback.print_exc(file=out)
+        except Exception as exc:  # never written into a doc: the block must be fixed
+            raise RuntimeError(
+                f"a Python block failed ({type(exc).__name__}: {exc}):\n{code}"
+            ) from exc
     return _normalise(out.getvalue())
 
 
