@@ -282,17 +282,6 @@ def test_a_missile_is_an_immutable_value():
 
 
 @pytest.mark.slow
-def test_four_processes_on_an_empty_cache_compile_once(tmp_path):
-    env = dict(os.environ, MALINV_CACHE_DIR=str(tmp_path / "cache"))
-    code = "from malinv.dynamics import _compiled; print(_compiled.load().compiled_here)"
-    procs = [subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE,
-                              text=True) for _ in range(4)]  # fmt: skip
-    answers = [p.communicate(timeout=600)[0].strip() for p in procs]
-    assert sorted(answers) == ["False", "False", "False", "True"]
-    assert len(list((tmp_path / "cache").glob("malinv_model_*.so"))) == 1
-
-
-@pytest.mark.slow
 def test_a_dask_local_cluster_gives_the_serial_rows(lot, serial_rows):
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,

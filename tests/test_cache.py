@@ -59,6 +59,38 @@ def test_four_processes_on_an_empty_cache_compile_once(tmp_path):
     assert not list(cache.glob("malinv_model_*.so"))
 
 
+def test_the_cache_command_lists_and_cleans_what_is_there(tmp_path, monkeypatch, capsys):
+    """``malinv cache info``, ``clean`` and ``clean --all`` on a cache folder laid out
+    by hand (no compiling): the exact lines printed and the files left."""
+    from malinv.cli import main
+    from malinv.dynamics import _compiled
+
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("MALINV_CACHE_DIR", str(cache))
+    current = _compiled.library_path()
+    assert current.parent == cache
+    old = cache / "malinv_model_0123456789abcdef.so"
+    assert main(["cache", "info"]) == 0
+    assert capsys.readouterr().out.splitlines() == [
+        f"cache: {cache}",
+        f"  (this version's {current.name} is not built yet)",
+    ]
+    cache.mkdir()
+    current.write_bytes(b"\0" * 3 * 1024)
+    old.write_bytes(b"\0" * 2100)
+    old.with_suffix(".lock").write_text("")
+    (cache / "notes.txt").write_text("not a library")
+    assert main(["cache", "info"]) == 0
+    listed = sorted([f"  {current.name}  3 kB (this version)", f"  {old.name}  2 kB"])
+    assert capsys.readouterr().out.splitlines() == [f"cache: {cache}", *listed]
+    assert main(["cache", "clean"]) == 0
+    assert capsys.readouterr().out == f"removed {old}\n"
+    assert sorted(p.name for p in cache.iterdir()) == [current.name, "notes.txt"]
+    assert main(["cache", "clean", "--all"]) == 0
+    assert capsys.readouterr().out == f"removed {current}\n"
+    assert sorted(p.name for p in cache.iterdir()) == ["notes.txt"]
+
+
 def test_without_a_compiler_the_fallback_warns_and_gives_the_same_numbers(tmp_path):
     import json
 
