@@ -18,6 +18,7 @@ from malinv.planning.study import study
 from malinv.units import INCH_M
 
 MISSILES = Path(__file__).parents[1] / "src" / "malinv" / "missiles"
+DATA = Path(__file__).parents[1] / "data"
 
 
 @pytest.fixture(scope="module")
@@ -140,13 +141,30 @@ def test_the_command_line_writes_json_and_a_plot(tmp_path, capsys):
         (["study", "--perturb", "thrust=0.01"], "--perturb: expected NAME=SIZE"),
         (["study", "--noise-rho", "1"], "--noise-rho: 1 is not between -1 and 1"),
         (["study", "--offset", "0.3"], "--offset: expected X,Y, got '0.3'"),
-        (["study", "--scheduler", "tcp://127.0.0.1:1"], "--scheduler: cannot reach"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(argv, needle, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert needle in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+@pytest.mark.parametrize("command", ["study", "batch"])
+def test_a_scheduler_nobody_listens_on_is_one_line_and_exit_2(command, tmp_path, monkeypatch,
+                                                              capsys):  # fmt: skip
+    """A real Dask connection to a closed local port (refused at once; Dask retries
+    until its timeout, which the CLI sets to 10 s and this test to 0.3 s)."""
+    distributed = pytest.importorskip("distributed")
+    real = distributed.Client
+    monkeypatch.setattr(
+        distributed, "Client", lambda address, timeout: real(address, timeout="0.3s")
+    )
+    address, out = "tcp://127.0.0.1:1", tmp_path / "rows.csv"
+    inputs = [str(DATA / "track_5rps.csv"), "-o", str(out)] if command == "batch" else []
+    assert main([command, *inputs, "--scheduler", address]) == 2 and not out.exists()
+    err = capsys.readouterr().err
+    assert err.startswith(f"malinv: error: command line: --scheduler: cannot reach {address}: ")
+    assert "after 0.3 s" in err and err.count("\n") == 1
 
 
 def test_a_study_is_reproducible():
