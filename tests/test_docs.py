@@ -1,9 +1,18 @@
-"""The docs show what the code prints now: every generated block is current."""
+"""The docs show what the code prints now: every generated block is current.
+
+Each doc is checked block by block in a scratch folder of its own (``docs/generate.py``
+renders the blocks in the doc's order, so a block may read a file an earlier one
+wrote). The blocks that run a Monte Carlo (``malinv study --runs N``) take most of the
+time: they are checked by the slow test, the rest by default.
+"""
 
 from __future__ import annotations
 
+import difflib
 import importlib.util
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).parents[1]
 
@@ -15,23 +24,100 @@ def _generator():
     return module
 
 
-def test_every_generated_block_in_the_docs_is_current():
-    gen = _generator()
-    assert gen.documents(), "no doc has generated blocks"
-    assert gen.stale() == [], "run: python docs/generate.py"
+GEN = _generator()
+DOCS = GEN.documents()
+
+
+def _closing_fence(lines: list[str], start: int) -> int:
+    return next(j for j in range(start + 1, len(lines)) if GEN.FENCE.match(lines[j]))
+
+
+def segments(text: str) -> list[str]:
+    """The generated blocks of a doc, each with its marker lines, in order."""
+    lines = text.split("\n")
+    out, i = [], 0
+    while i < len(lines):
+        if GEN.RUN.match(lines[i]):
+            j = i
+            while GEN.RUN.match(lines[j]):
+                j += 1
+            end = _closing_fence(lines, j)
+        elif lines[i].strip() == "<!-- modules -->":
+            end = _closing_fence(lines, i + 1)
+        elif lines[i].strip() == "<!-- python -->":
+            code_end = _closing_fence(lines, i + 1)
+            marker = next(
+                k for k in range(code_end, len(lines)) if lines[k].strip() == "<!-- output -->"
+            )
+            end = _closing_fence(lines, marker + 1)
+        else:
+            i += 1
+            continue
+        out.append("\n".join(lines[i : end + 1]))
+        i = end + 1
+    return out
+
+
+def is_monte_carlo(segment: str) -> bool:
+    """Whether a block runs ``malinv study`` with a number of runs."""
+    commands = [m.group(1) for m in map(GEN.RUN.match, segment.split("\n")) if m]
+    return any(c.startswith("study ") and "--runs" in c for c in commands)
+
+
+def _check(doc: Path, monte_carlo: bool) -> None:
+    chosen = [
+        s for s in segments(doc.read_text(encoding="utf-8")) if is_monte_carlo(s) is monte_carlo
+    ]
+    if not chosen:
+        pytest.skip(f"{doc.name} has no such block")
+    text = "\n\n".join(chosen)
+    with GEN.scratch():
+        fresh = GEN.render(text)
+    diff = difflib.unified_diff(text.split("\n"), fresh.split("\n"), "doc", "code", lineterm="")
+    assert fresh == text, f"{doc.name} is stale (python docs/generate.py):\n" + "\n".join(
+        list(diff)[:30]
+    )
+
+
+def test_every_generated_block_of_every_doc_is_checked():
+    """The split finds each marked block once (a run of ``<!-- malinv: -->`` lines is
+    one block; ``<!-- python -->`` and ``<!-- modules -->`` one each), and each is
+    checked by one of the two tests below."""
+    assert DOCS, "no doc has generated blocks"
+    for doc in DOCS:
+        lines = doc.read_text(encoding="utf-8").split("\n")
+        runs = sum(
+            1 for k, line in enumerate(lines)
+            if GEN.RUN.match(line) and not (k and GEN.RUN.match(lines[k - 1]))
+        )  # fmt: skip
+        marked = sum(line.strip() in ("<!-- python -->", "<!-- modules -->") for line in lines)
+        assert len(segments("\n".join(lines))) == runs + marked > 0, doc.name
+
+
+@pytest.mark.parametrize("doc", DOCS, ids=lambda p: p.name)
+def test_the_blocks_of_a_doc_are_current(doc):
+    _check(doc, monte_carlo=False)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "doc", [d for d in DOCS if any(map(is_monte_carlo, segments(d.read_text())))],
+    ids=lambda p: p.name,
+)  # fmt: skip
+def test_the_monte_carlo_blocks_of_a_doc_are_current(doc):
+    _check(doc, monte_carlo=True)
 
 
 def test_a_stale_example_fails_the_check():
-    gen = _generator()
     doc = "Text.\n<!-- malinv: --version -->\n```text\n$ malinv --version\nmalinv 0.0.1\n```\n"
-    with gen.scratch():
-        fresh = gen.render(doc)
+    with GEN.scratch():
+        fresh = GEN.render(doc)
     assert fresh != doc and "malinv 0.0.1" not in fresh
-    with gen.scratch():
-        assert gen.render(fresh) == fresh
+    with GEN.scratch():
+        assert GEN.render(fresh) == fresh
     code = "<!-- python -->\n```python\nprint(6 * 7)\n```\n<!-- output -->\n```text\n41\n```\n"
-    with gen.scratch():
-        assert "42" in gen.render(code)
+    with GEN.scratch():
+        assert "42" in GEN.render(code)
 
 
 def _below(graph: dict[str, set[str]], module: str) -> set[str]:
@@ -46,17 +132,16 @@ def _below(graph: dict[str, set[str]], module: str) -> set[str]:
 
 
 def test_the_module_map_in_design_md_names_every_module():
-    gen = _generator()
     text = (ROOT / "docs" / "design.md").read_text(encoding="utf-8")
     block = text.split("<!-- modules -->", 1)[1].split("```")[1]
-    assert block.strip() == gen.module_map()  # current (the stale check says so too)
+    assert block.strip() == GEN.module_map()  # current (the stale check says so too)
     for path in sorted((ROOT / "src" / "malinv").rglob("*.py")):
         if path.name != "__init__.py":
             assert f" {path.name} " in block, path
 
 
 def test_the_layers_import_one_way():
-    graph = _generator().module_imports()
+    graph = GEN.module_imports()
     fit, flt = "estimation.fitting", "estimation.filtering"
     assert fit not in _below(graph, flt) and flt not in _below(graph, fit)
     for module in ("presentation.reports", "presentation.plots"):
