@@ -81,3 +81,74 @@ def nozzle(setup, t, names=(), control=None, t0_s=0.0, symmetry=True, **values):
         return rows[:, :2], None
     jac = np.stack([sensitivity(rows, integrated, n, full) for n in names], axis=-1)
     return rows[:, :2], jac
+
+
+@pytest.fixture
+def saved_figures(monkeypatch):
+    """Every matplotlib figure saved while the test runs, in order (still saved)."""
+    from matplotlib.figure import Figure
+
+    figures = []
+    save = Figure.savefig
+
+    def record(self, *args, **kwargs):
+        figures.append(self)
+        return save(self, *args, **kwargs)
+
+    monkeypatch.setattr(Figure, "savefig", record)
+    return figures
+
+
+def legend_labels(ax) -> list[str]:
+    """The texts of an axes' legend (empty without one)."""
+    legend = ax.get_legend()
+    return [t.get_text() for t in legend.get_texts()] if legend else []
+
+
+def _fraction_box(fig, artist):
+    return artist.get_window_extent(fig.canvas.get_renderer()).transformed(
+        fig.transFigure.inverted()
+    )
+
+
+def assert_drawn(png, fig, dpi: float, min_pixels: int = 3) -> np.ndarray:
+    """The PNG at ``png`` is ``fig`` rendered at ``dpi``, and every line of every axes
+    that has data in view shows in it: pixels of the line's colour (blended with white
+    by its alpha) inside the axes, away from its spines and its legend, which also
+    draws each colour. Returns the image (rows from the top, RGBA in 0-1)."""
+    from matplotlib.colors import to_rgb
+    from matplotlib.image import imread
+
+    image = imread(png)
+    width, height = fig.get_size_inches() * dpi
+    assert image.shape[:2] == (round(height), round(width)), (image.shape, width, height)
+    rgb = image[..., :3]
+    for ax in fig.axes:
+        box = ax.get_position()
+        rows = slice(round(height * (1 - box.y1)) + 3, round(height * (1 - box.y0)) - 3)
+        cols = slice(round(width * box.x0) + 3, round(width * box.x1) - 3)
+        inside = np.zeros(rgb.shape[:2], bool)
+        inside[rows, cols] = True
+        legend = ax.get_legend()
+        if legend is not None:
+            lb = _fraction_box(fig, legend)
+            inside[round(height * (1 - lb.y1)) - 2 : round(height * (1 - lb.y0)) + 2,
+                   round(width * lb.x0) - 2 : round(width * lb.x1) + 2] = False  # fmt: skip
+        (x0, x1), (y0, y1) = sorted(ax.get_xlim()), sorted(ax.get_ylim())
+        for line in ax.get_lines():
+            x, y = (np.asarray(v, float) for v in line.get_data())
+            if not line.get_visible() or x.size == 0:
+                continue
+            x, y = np.broadcast_arrays(x, y)
+            in_view = (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)
+            transform = line.get_transform()
+            if transform != ax.transData:  # axhline/axvline: in axes coordinates one way
+                in_view = np.ones_like(x, bool)
+            if not in_view.any():
+                continue
+            a = line.get_alpha()
+            colour = np.array(to_rgb(line.get_color())) * (a or 1.0) + (1 - (a or 1.0))
+            near = np.abs(rgb - colour).max(axis=2) < 0.12
+            count = int(np.sum(near & inside))
+            assert count >= min_pixels, (ax.get_title(), line.get_label(), count)
+    return image

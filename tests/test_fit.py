@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from conftest import noisy_track
+from conftest import assert_drawn, legend_labels, noisy_track
 from malinv import InputError, Track, fit, read_track
 from malinv.cli import main
 
@@ -77,6 +78,9 @@ def test_alpha_and_thrust_scale_are_only_determined_together():
     assert result.parameters["alpha"].identifiable is False
     assert result.parameters["thrust_scale"].identifiable is False
     assert result.parameters["spin"].identifiable
+    _check_repr(result)
+    assert "alpha=" in repr(result) and "thrust_scale=" in repr(result)
+    assert repr(result).count("(not identifiable)") == 2
     text = next(w for w in result.warnings if "only in combination" in w)
     # The proportional law determines alpha * thrust_scale^2: the default fit's alpha.
     combo = float(text.split("thrust_scale^2 = ")[1].split()[0])
@@ -128,7 +132,7 @@ def test_bad_api_arguments():
         fit(track, spin_range=(5.0, 1.0))
 
 
-def test_cli_text_json_output_and_plot(tmp_path, capsys):
+def test_cli_text_json_output_and_plot(tmp_path, capsys, saved_figures):
     out, png = tmp_path / "result.json", tmp_path / "fit.png"
     assert (
         main(["fit", str(DATA / "track_5rps.csv"), "--json", "-o", str(out), "--plot", str(png)])
@@ -136,7 +140,7 @@ def test_cli_text_json_output_and_plot(tmp_path, capsys):
     )
     printed = json.loads(capsys.readouterr().out)
     assert printed == json.loads(out.read_text())
-    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+    _check_fit_figure(saved_figures, png, printed)
     # The CONVENTIONS schema.
     assert set(printed) >= {
         "parameters",
@@ -184,6 +188,37 @@ def test_cli_text_json_output_and_plot(tmp_path, capsys):
     assert "25 dropouts skipped" in text and "mrad" in text and "+/-" in text
 
 
+def _check_fit_figure(figures, png, printed) -> None:
+    """The fit's figure: labelled axes with units, the legend, the track file's own
+    numbers as the measured points, residuals that are measured minus fitted with the
+    reported noise, and all of it visible in the PNG."""
+    (fig,) = figures
+    assert_drawn(png, fig, 110)
+    ax_xy, ax_res = fig.axes
+    assert (ax_xy.get_xlabel(), ax_xy.get_ylabel()) == ("X [in]", "Y [in]")
+    assert (ax_res.get_xlabel(), ax_res.get_ylabel()) == ("t [s]", "measured - fitted [in]")
+    sigma = printed["noise_sigma"]["value"]
+    assert legend_labels(ax_xy) == ["measured", "fitted model", "pivot (below the ball joint)"]
+    assert legend_labels(ax_res) == [
+        "x residual",
+        "y residual",
+        f"+/- 2 sigma ({2 * sigma:.3g} in)",
+    ]
+    alpha = printed["parameters"]["alpha"]["value"]
+    assert f"(alpha = {alpha * 1e3:.4g} mrad, spin = " in fig.get_suptitle()
+    t, x, y = np.loadtxt(DATA / "track_5rps.csv", delimiter=",", skiprows=3, unpack=True)
+    measured, fitted, pivot = ax_xy.get_lines()
+    # The file's numbers, through in -> m -> in (one rounding each way).
+    np.testing.assert_allclose(measured.get_xydata(), np.column_stack([x, y]), rtol=1e-15, atol=0)
+    assert pivot.get_xydata().tolist() == [[0.0, 0.0]]  # the offset is fixed at 0
+    rx, ry = ax_res.get_lines()
+    fx, fy = fitted.get_data()
+    np.testing.assert_allclose(rx.get_xydata(), np.column_stack([t, x - fx]), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(ry.get_xydata(), np.column_stack([t, y - fy]), rtol=0, atol=1e-15)
+    rss = float(np.sum((x - fx) ** 2 + (y - fy) ** 2))
+    assert math.sqrt(rss / (2 * len(t) - 3)) == pytest.approx(sigma, rel=1e-9)
+
+
 @pytest.mark.parametrize(
     ("argv", "needle"),
     [
@@ -208,15 +243,49 @@ def test_cli_bad_fit_arguments(tmp_path, capsys, argv, needle):
     assert not out.exists()
 
 
-def test_fit_result_repr_and_dict_are_stable():
-    result = fit(read_track(DATA / "track_5rps.csv"))
-    text = repr(result)
-    assert text.startswith("FitResult(alpha=0.0029995") and "converged=True" in text
-    assert json.loads(json.dumps(result.to_dict()))["parameters"]["phase"]["free"] is True
+@pytest.fixture(scope="module")
+def fitted_5rps():
+    return fit(read_track(DATA / "track_5rps.csv"))
 
 
-def test_covariance_and_statistics_like_lmfit():
-    result = fit(read_track(DATA / "track_5rps.csv"))
+REPR = re.compile(
+    r"FitResult\((?P<parameters>.+), noise_sigma=(?P<sigma>\S+) (?P<unit>\w+), "
+    r"n_samples=(?P<n>\d+), converged=(?P<converged>True|False), "
+    r"detected=(?P<detected>True|False)\)"
+)
+ESTIMATE = re.compile(r"(?P<name>\w+)=(?P<value>\S+)(?: \+/- (?P<se>\S+)| \(not identifiable\))")
+
+
+def _check_repr(result) -> None:
+    """The repr's form, and its numbers are the result's to the digits it shows (six
+    for values, three for standard errors and the noise)."""
+    match = REPR.fullmatch(repr(result))
+    assert match, repr(result)
+    parts = [ESTIMATE.fullmatch(part) for part in match["parameters"].split(", ")]
+    assert all(parts), match["parameters"]
+    estimates = [m.groupdict() for m in parts]
+    assert tuple(e["name"] for e in estimates) == result.names
+    for e in estimates:
+        est = result.parameters[e["name"]]
+        assert float(e["value"]) == pytest.approx(est.value, rel=5e-6, abs=1e-300)
+        if est.stderr is None:
+            assert e["se"] is None
+        else:
+            assert float(e["se"]) == pytest.approx(est.stderr, rel=5e-3)
+    assert float(match["sigma"]) == pytest.approx(result.noise_sigma, rel=5e-3)
+    assert match["unit"] == result.length_unit and int(match["n"]) == result.n_samples
+    assert match["converged"] == str(result.converged)
+    assert match["detected"] == str(result.detection.detected)
+
+
+def test_fit_result_repr_and_dict(fitted_5rps):
+    _check_repr(fitted_5rps)
+    assert repr(fitted_5rps).startswith("FitResult(alpha=0.0029995")  # the file's 3 mrad
+    assert json.loads(json.dumps(fitted_5rps.to_dict()))["parameters"]["phase"]["free"] is True
+
+
+def test_covariance_and_statistics_like_lmfit(fitted_5rps):
+    result = fitted_5rps
     cov, corr = result.covariance, result.correlation
     assert cov.names == ("alpha", "phase", "spin") and cov.units == ("rad", "rad", "rev/s")
     assert math.sqrt(cov["alpha", "alpha"]) == pytest.approx(result.parameters["alpha"].stderr)
