@@ -113,9 +113,10 @@ def _fraction_box(fig, artist):
 
 def assert_drawn(png, fig, dpi: float, min_pixels: int = 3) -> np.ndarray:
     """The PNG at ``png`` is ``fig`` rendered at ``dpi``, and every line of every axes
-    that has data in view shows in it: pixels of the line's colour (blended with white
-    by its alpha) inside the axes, away from its spines and its legend, which also
-    draws each colour. Returns the image (rows from the top, RGBA in 0-1)."""
+    that has data in view shows in it: at least ``min_pixels`` pixels of the line's
+    colour (with its alpha, over white, at half coverage or more) inside the axes, away
+    from its spines and its legend (which draws each colour too). Returns the image
+    (rows from the top, RGBA in 0-1)."""
     from matplotlib.colors import to_rgb
     from matplotlib.image import imread
 
@@ -147,8 +148,10 @@ def assert_drawn(png, fig, dpi: float, min_pixels: int = 3) -> np.ndarray:
             if not in_view.any():
                 continue
             a = line.get_alpha()
-            colour = np.array(to_rgb(line.get_color())) * (a or 1.0) + (1 - (a or 1.0))
-            near = np.abs(rgb - colour).max(axis=2) < 0.12
-            count = int(np.sum(near & inside))
+            ink = (1.0 - np.array(to_rgb(line.get_color()))) * (1.0 if a is None else a)
+            # Pixels of this colour over white at half coverage or more (antialiasing).
+            share = ((1.0 - rgb) @ ink) / (ink @ ink)
+            off = np.linalg.norm((1.0 - rgb) - share[..., None] * ink, axis=2)
+            count = int(np.sum((share > 0.5) & (off < 0.1) & inside))
             assert count >= min_pixels, (ax.get_title(), line.get_label(), count)
     return image

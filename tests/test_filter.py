@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 import malinv
+from conftest import assert_drawn
 from malinv.cli import main
 from malinv.dynamics.missile import load_missile
 from malinv.dynamics.simulation import Setup
@@ -345,8 +346,10 @@ def test_the_figure_draws_the_filters_own_result(hot_filter):
     )
 
 
-def test_the_plot_is_the_filters_without_a_fit(tmp_path, monkeypatch, capsys, hot_filter):
+def test_the_plot_is_the_filters_without_a_fit(tmp_path, monkeypatch, capsys, hot_filter,
+                                               saved_figures):  # fmt: skip
     from malinv.estimation import fitting
+    from malinv.presentation import plots
 
     def no_fit(*args, **kwargs):
         raise AssertionError("filter --plot ran a fit")
@@ -354,9 +357,9 @@ def test_the_plot_is_the_filters_without_a_fit(tmp_path, monkeypatch, capsys, ho
     monkeypatch.setattr(fitting, "fit", no_fit)
     png = tmp_path / "f.png"
     assert main(["filter", str(DATA / "track_5rps.csv"), "--plot", str(png)]) == 0
-    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    (fig,) = saved_figures
+    assert_drawn(png, fig, plots.DPI)  # the PNG is the figure, every line in it visible
     assert "malinv filter of" in capsys.readouterr().out
-    from malinv.presentation import plots
 
     saved = {}
     monkeypatch.setattr(plots, "save_figure", lambda fig, path: saved.update(fig=fig, path=path))
