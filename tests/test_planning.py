@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import malinv
+from conftest import assert_drawn, legend_labels
 from malinv.cli import main
 from malinv.planning.bounds import cramer_rao
 from malinv.planning.design import BUDGET, Setting, design
@@ -116,7 +117,7 @@ def test_design_runs_on_a_users_missile_file(tmp_path):
     assert plan.missile == "mine" and len(plan.budget[5.0]) == len(BUDGET)
 
 
-def test_the_command_line_writes_json_and_a_plot(tmp_path, capsys):
+def test_the_command_line_writes_json_and_a_plot(tmp_path, capsys, saved_figures):
     out, png = tmp_path / "d.json", tmp_path / "d.png"
     code = main(["design", "--spin", "0:10:5", "--rate", "500,1000", "--alpha", "0.001",
                  "--ring-radius", "6", "-o", str(out), "--plot", str(png)])  # fmt: skip
@@ -125,7 +126,37 @@ def test_the_command_line_writes_json_and_a_plot(tmp_path, capsys):
     assert "Error budget at 5 rev/s" in text and "verdict:" in text
     data = json.loads(out.read_text())
     assert len(data["precision"]) == 6 and [b["spin"] for b in data["budget"]] == [0, 5, 10]
-    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+    # The figure draws the JSON's numbers: the bound against spin per frame rate, and
+    # the first spin's budget as bars (urad), the camera's bound first.
+    (fig,) = saved_figures
+    assert_drawn(png, fig, 110)
+    ax_crb, ax_budget = fig.axes
+    assert ax_crb.get_xlabel() == "initial spin [rev/s]"
+    assert ax_crb.get_ylabel() == "bound on alpha [urad]"
+    assert legend_labels(ax_crb) == ["500 Hz, 1.2 s", "1000 Hz, 1.2 s"]
+    for line, rate in zip(ax_crb.get_lines(), (500, 1000), strict=True):
+        rows = [p for p in data["precision"] if p["rate_hz"] == rate]
+        assert line.get_xdata().tolist() == [0, 5, 10]
+        np.testing.assert_allclose(line.get_ydata(), [p["crb"]["alpha"] * 1e6 for p in rows],
+                                   rtol=1e-12)  # fmt: skip
+    assert ax_budget.get_xlabel() == "|bias of alpha| [urad] (the camera: its bound)"
+    assert legend_labels(ax_budget) == [
+        "camera noise (bound)",
+        "bias, alpha read high",
+        "bias, alpha read low",
+        "shows in the goodness of fit",
+    ]
+    terms = data["budget"][0]["terms"]
+    first = next(p for p in data["precision"] if p["spin"] == 0 and p["rate_hz"] == 500)
+    values = [first["crb"]["alpha"] * 1e6] + [abs(b["bias"]["alpha"]) * 1e6 for b in terms]
+    floor = 1e-4 * max(values)
+    widths = [bar.get_width() for bar in ax_budget.patches]
+    np.testing.assert_allclose(widths, np.maximum(values, floor), rtol=1e-12)
+    labels = [tick.get_text() for tick in ax_budget.get_yticklabels()]
+    assert [lab.split(" (<")[0] for lab in labels] == ["camera noise (bound)"] + [
+        b["term"].replace("_", " ") for b in terms
+    ]
+    assert sum(" (< " in lab for lab in labels) == sum(v < floor for v in values)
 
 
 @pytest.mark.parametrize(
