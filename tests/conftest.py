@@ -140,6 +140,12 @@ def assert_drawn(png, fig, dpi: float, min_pixels: int = 3) -> np.ndarray:
             x, y = (np.asarray(v, float) for v in line.get_data())
             if not line.get_visible() or x.size == 0:
                 continue
+            colour = line.get_color()
+            if line.get_linestyle() == "None":  # markers only: their face, or their edge
+                face = line.get_markerfacecolor()
+                hollow = face == "none" or to_rgb(face) == (1.0, 1.0, 1.0)
+                hollow = hollow or line.get_marker() in ("+", "x", "|", "_")
+                colour = line.get_markeredgecolor() if hollow else face
             x, y = np.broadcast_arrays(x, y)
             in_view = (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)
             transform = line.get_transform()
@@ -148,7 +154,7 @@ def assert_drawn(png, fig, dpi: float, min_pixels: int = 3) -> np.ndarray:
             if not in_view.any():
                 continue
             a = line.get_alpha()
-            ink = (1.0 - np.array(to_rgb(line.get_color()))) * (1.0 if a is None else a)
+            ink = (1.0 - np.array(to_rgb(colour))) * (1.0 if a is None else a)
             # Pixels of this colour over white at half coverage or more (antialiasing).
             share = ((1.0 - rgb) @ ink) / (ink @ ink)
             off = np.linalg.norm((1.0 - rgb) - share[..., None] * ink, axis=2)

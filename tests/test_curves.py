@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import struct
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from conftest import assert_drawn, legend_labels
 from malinv.cli import main
 from malinv.errors import InputError
 from malinv.reproduction.curves import (
@@ -65,15 +67,78 @@ def test_catalogue_matches_the_report(catalogue):
     assert catalogue[7].title("report") == "Report Fig. 7: nutation rate, 0 rps (report units)"
 
 
-def test_subset_writes_valid_pngs(tmp_path, catalogue):
+@pytest.fixture
+def kept_figures(saved_figures, monkeypatch):
+    """The figures saved, kept whole (``make_curves`` clears each after saving it)."""
+    from matplotlib.figure import Figure
+
+    clear = Figure.clear
+    monkeypatch.setattr(
+        Figure, "clear", lambda fig, **kw: None if fig in saved_figures else clear(fig, **kw)
+    )
+    return saved_figures
+
+
+def _check_nutation_figure(fig, png, figure, curves, units):
+    assert_drawn(png, fig, DPI)
+    (ax,) = fig.axes
+    assert ax.get_title() == figure.title(units)
+    assert ax.get_xlabel() == "time t [s]"
+    assert ax.get_ylabel() == "nutation angle theta [rad]"
+    labels = legend_labels(ax)
+    assert labels[:5] == [f"alpha = {a * 1e3:g} mrad" for a in ALPHAS_RAD]
+    assert labels[5] == "thrust breakpoints (0.05, 0.65, 0.90, 0.95 s)"
+    for line, row in zip(ax.get_lines()[:5], curves.theta, strict=True):
+        np.testing.assert_array_equal(line.get_xydata(), np.column_stack([curves.t, row]))
+    breaks = [line.get_xdata()[0] for line in ax.get_lines()[5:9]]
+    assert breaks == list(THRUST_BREAKPOINTS_S)
+
+
+def _check_path_figure(fig, png, figure, path, units):
+    image = assert_drawn(png, fig, DPI)
+    ax, colorbar = fig.axes
+    assert fig.get_suptitle() == figure.title(units)
+    assert (ax.get_xlabel(), ax.get_ylabel()) == ("nozzle X [in]", "nozzle Y [in]")
+    assert colorbar.get_ylabel() == "time t [s]"
+    (drawn,) = ax.collections
+    segments = drawn.get_segments()
+    points = np.column_stack([path.x, path.y])
+    np.testing.assert_array_equal(np.array(segments), np.stack([points[:-1], points[1:]], 1))
+    legend = fig.legends[0]
+    assert legend.get_title().get_text().startswith(f"{path.loops():.1f} loops; ")
+    assert [t.get_text() for t in legend.get_texts()] == [
+        "nozzle path (colour: time)", "every 0.1 s (labelled in s)", "pivot (origin)",
+        "start, t = 0 s", f"end, t = {path.t[-1]:.1f} s",
+    ]  # fmt: skip
+    # Where the data says, the PNG is inked (the path's colours are all darker than
+    # white in some channel): at the sample points mapped through the axes' transform,
+    # but for the few (4%) that the white-faced 0.1 s marks cover.
+    h = image.shape[0]
+    xy = ax.transData.transform(points) * (DPI / fig.dpi)
+    rows, cols = np.round(h - xy[:, 1]).astype(int), np.round(xy[:, 0]).astype(int)
+    ink = 1.0 - image[..., :3].min(axis=2)
+    around = np.max([ink[rows + i, cols + j] for i in (-1, 0, 1) for j in (-1, 0, 1)], axis=0)
+    assert np.mean(around > 0.3) > 0.9, np.mean(around > 0.3)
+    # and not everywhere: most of the axes stays white
+    box = ax.get_position()
+    w = image.shape[1]
+    area = ink[
+        round(h * (1 - box.y1)) : round(h * (1 - box.y0)), round(w * box.x0) : round(w * box.x1)
+    ]
+    assert np.mean(area > 0.3) < 0.5
+
+
+def test_subset_writes_the_figures_of_the_data(tmp_path, catalogue, kept_figures):
     out = tmp_path / "new" / "dir"
     paths = make_curves(out, units="report", figures=[24, 9, 6, 9])
     assert paths == [out / catalogue[n].filename for n in (6, 9, 24)]
     assert sorted(p.name for p in out.iterdir()) == sorted(p.name for p in paths)  # no temp files
     for path in paths:
-        data = path.read_bytes()
-        assert len(data) > 20_000
-        assert png_size(data) == (round(7.0 * DPI), round(5.6 * DPI))
+        assert png_size(path.read_bytes()) == (round(7.0 * DPI), round(5.6 * DPI))
+    fig6, fig9, fig24 = kept_figures
+    _check_nutation_figure(fig6, paths[0], catalogue[6], nutation_curves("report"), "report")
+    for fig, png, n in ((fig9, paths[1], 9), (fig24, paths[2], 24)):
+        _check_path_figure(fig, png, catalogue[n], nozzle_path(catalogue[n], "report"), "report")
     if "matplotlib.pyplot" in sys.modules:
         assert not sys.modules["matplotlib.pyplot"].get_fignums()
 
@@ -82,19 +147,28 @@ def test_existing_file_is_replaced(tmp_path, catalogue):
     target = tmp_path / catalogue[7].filename
     target.write_bytes(b"old")
     assert make_curves(tmp_path, figures=[7]) == [target]
-    assert target.read_bytes()[:8] == PNG_SIGNATURE
+    assert png_size(target.read_bytes()) == (round(7.0 * DPI), round(5.6 * DPI))
+    assert sorted(p.name for p in tmp_path.iterdir()) == [target.name]
 
 
-def test_cli_writes_all_23(tmp_path, capsys, catalogue):
+def test_cli_writes_all_23(tmp_path, capsys, catalogue, monkeypatch):
+    """All 23, in order, each the figure of its number (its title). The drawing is
+    checked above; here each figure is saved as its title's text, not rendered."""
+    from matplotlib.figure import Figure
+
+    def title_only(fig, path, **kwargs):
+        title = fig.get_suptitle() or fig.axes[0].get_title()
+        Path(path).write_text(title, encoding="utf-8")
+
+    monkeypatch.setattr(Figure, "savefig", title_only)
     assert main(["curves", "--out", str(tmp_path)]) == 0
     printed = capsys.readouterr().out.split()
-    expected = [str(tmp_path / f.filename) for f in catalogue.values()]
-    assert printed == expected
+    assert printed == [str(tmp_path / f.filename) for f in catalogue.values()]
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
         f.filename for f in catalogue.values()
     )
-    for path in tmp_path.iterdir():
-        assert path.read_bytes()[:8] == PNG_SIGNATURE
+    for figure in catalogue.values():
+        assert (tmp_path / figure.filename).read_text() == figure.title("consistent")
 
 
 def test_bad_units(tmp_path):
