@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import stat
 import subprocess
@@ -13,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from conftest import assert_drawn
 from malinv.cli import main
 
 DATA = Path(__file__).parents[1] / "data"
@@ -81,11 +83,23 @@ def test_a_device_is_written_through_not_replaced(track):
     assert stat.S_ISCHR(os.stat(os.devnull).st_mode)
 
 
-def test_plot_formats_follow_the_extension(track, tmp_path, capsys):
-    for ext, magic in (("png", b"\x89PNG"), ("pdf", b"%PDF"), ("svg", b"<?xml")):
-        out = tmp_path / f"fit.{ext}"
-        assert main(["fit", str(track), "--plot", str(out)]) == 0
-        assert out.read_bytes()[:5].startswith(magic), ext
+def test_plot_formats_follow_the_extension(track, tmp_path, capsys, saved_figures):
+    """Each extension gives a whole document of that format, the figure's size (11 x
+    4.8 in: 792 x 345.6 pt, 1210 x 528 px at 110 dpi), the PNG with its lines drawn."""
+    import xml.etree.ElementTree as ET
+
+    for ext in ("png", "pdf", "svg"):
+        assert main(["fit", str(track), "--plot", str(tmp_path / f"fit.{ext}")]) == 0
+    png, _, svg = saved_figures
+    assert_drawn(tmp_path / "fit.png", png, 110)
+    data = (tmp_path / "fit.pdf").read_bytes()
+    assert data.startswith(b"%PDF-") and data.rstrip().endswith(b"%%EOF")
+    assert re.findall(rb"/MediaBox \[ ?([0-9. ]+?) ?\]", data) == [b"0 0 792 345.6"]
+    root = ET.parse(tmp_path / "fit.svg").getroot()
+    assert root.tag == "{http://www.w3.org/2000/svg}svg"
+    assert (root.get("width"), root.get("height")) == ("792pt", "345.6pt")
+    groups = [g.get("id", "") for g in root.iter("{http://www.w3.org/2000/svg}g")]
+    assert sum(g.startswith("line2d_") for g in groups) >= len(svg.axes[0].get_lines())
     capsys.readouterr()
     assert main(["fit", str(track), "--plot", str(tmp_path / "fit.jpg")]) == 2
     _one_line(capsys, "the plot's extension must be one of .png, .pdf, .svg")
