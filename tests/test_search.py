@@ -54,12 +54,22 @@ def test_the_reported_tracks_fit_to_the_truth(tmp_path, argv, truth):
     _check(track, truth)
 
 
-def test_every_tenth_of_a_rev_per_second_from_0_to_15():
+@pytest.mark.parametrize(
+    "share",
+    [
+        pytest.param(0, id="0.3, 0.8, ..., 14.8"),
+        pytest.param(1, id="the other tenths", marks=pytest.mark.slow),
+    ],
+)
+def test_every_tenth_of_a_rev_per_second_from_0_to_15(share):
+    """151 tracks, one every 0.1 rev/s: every fifth of them (0.5 rev/s apart, off the
+    round numbers) by default, the other 121 in the slow run; the same tracks either
+    way (each its own seed, the truths drawn in order)."""
     rng = np.random.default_rng(2026)
     for k, spin in enumerate(np.round(np.arange(0.0, 15.0001, 0.1), 1)):
         truth = _truth(rng, float(spin))
-        track = noisy_track(**truth, seed=1000 + k)
-        _check(track, truth)
+        if (k % 5 == 3) is (share == 0):
+            _check(noisy_track(**truth, seed=1000 + k), truth)
 
 
 @pytest.mark.parametrize("t_end", [2.0, 3.0, 5.0, 10.0])
