@@ -22,24 +22,60 @@ MISSILES = Path(__file__).parents[1] / "src" / "malinv" / "missiles"
 DATA = Path(__file__).parents[1] / "data"
 
 
+SPINS = [0, 2, 5, 10, 15]
+
+
 @pytest.fixture(scope="module")
 def plan():
-    return design("report-typical", spins=[0, 2, 5, 10, 15], alphas=[1e-3], noise_in=0.02)
+    return design("report-typical", spins=SPINS, alphas=[1e-3], noise_in=0.02,
+                  budget_spins=[0, 5, 15])  # fmt: skip
 
 
-def test_no_spin_is_most_precise_as_the_report_concluded(plan):
+def finite_difference_bound(spin: float, alpha: float = 1e-3, rel: float = 1e-5) -> dict:
+    """The Cramér-Rao bound of alpha, phase and spin from a central-difference
+    Jacobian of tracks simulated through the public API (steps ``rel`` of alpha, 1e-5
+    rad of phase, ``rel`` of the spin or 1e-5 rev/s): sigma^2 (J^T J)^-1, 0.02 in
+    noise. Independent of the sensitivities malinv integrates for the fit."""
+    t = Setting(spin, 1000.0, 1.2, alpha).times()
+    m = malinv.load_missile("report-typical")
+    base = {"alpha": alpha, "phase": 0.0, "spin": spin}
+    steps = {"alpha": rel * alpha, "phase": rel, "spin": rel * max(1.0, abs(spin))}
+    columns = []
+    for name, h in steps.items():
+        up = malinv.simulate(m, t=t, **dict(base, **{name: base[name] + h}))
+        down = malinv.simulate(m, t=t, **dict(base, **{name: base[name] - h}))
+        columns.append(np.concatenate([up.x - down.x, up.y - down.y]) / (2 * h))
+    jac = np.column_stack(columns)
+    cov = (0.02 * INCH_M) ** 2 * np.linalg.inv(jac.T @ jac)
+    return dict(zip(steps, np.sqrt(np.diag(cov)), strict=True))
+
+
+@pytest.fixture(scope="module")
+def fd_bounds():
+    return {spin: finite_difference_bound(spin) for spin in SPINS}
+
+
+def test_no_spin_is_most_precise_as_the_report_concluded(plan, fd_bounds):
     bound = {p["spin"]: p["crb"]["alpha"] for p in plan.precision}
     assert min(bound, key=bound.get) == 0
     assert all(bound[a] < bound[b] for a, b in zip([0, 2, 5, 10], [2, 5, 10, 15], strict=True))
     # The issue's scale: about 2e-8 rad at 0 rev/s and 4e-6 rad at 15 rev/s.
-    assert 1.5e-8 < bound[0] < 3e-8 and 3e-6 < bound[15] < 5e-6
+    assert fd_bounds[0]["alpha"] == pytest.approx(2.3042e-8, rel=1e-4)
+    assert fd_bounds[15]["alpha"] == pytest.approx(4.2022e-6, rel=1e-4)
 
 
-def test_the_precision_is_the_fits_cramer_rao_bound(plan):
-    p = next(p for p in plan.precision if p["spin"] == 5)
+def test_the_precision_is_the_bound_of_finite_difference_tracks(plan, fd_bounds):
+    """At every spin of the plan, each parameter's bound equals the finite-difference
+    one to 5e-7 (measured: at most 1.3e-7, the differences' truncation at 15 rev/s;
+    it falls as the step squared)."""
+    for p in plan.precision:
+        fd = fd_bounds[p["spin"]]
+        assert set(p["crb"]) == set(fd)
+        for name, value in p["crb"].items():
+            assert value == pytest.approx(fd[name], rel=5e-7), (p["spin"], name)
     s = Setting(5.0, 1000.0, 1.2, 1e-3)
-    want = cramer_rao(s.times(), s.values(), 0.02 * INCH_M, "report-typical")
-    assert p["crb"] == want
+    direct = cramer_rao(s.times(), s.values(), 0.02 * INCH_M, "report-typical")
+    assert direct == next(p["crb"] for p in plan.precision if p["spin"] == 5)
 
 
 def _bias(plan, spin, term):
@@ -49,8 +85,9 @@ def _bias(plan, spin, term):
 def test_a_one_percent_thrust_error_reads_alpha_two_percent_high(plan):
     for spin in (0, 5, 15):
         b = _bias(plan, spin, "thrust_level")
-        # alpha T^2 is what the track sees (the report's law): 1.01^2 - 1 = 2.01%.
-        assert b["alpha"] / 1e-3 == pytest.approx(1.01**2 - 1, rel=0.01)
+        # alpha T^2 is what the track sees (the report's law): 1.01^2 - 1 = 2.01%
+        # (measured: to 1.7e-7 of it, the law's sine at 1 mrad).
+        assert b["alpha"] / 1e-3 == pytest.approx(1.01**2 - 1, rel=1e-6)
 
 
 def test_a_turned_camera_moves_the_phase_by_its_angle_and_nothing_else(plan):
@@ -61,7 +98,11 @@ def test_a_turned_camera_moves_the_phase_by_its_angle_and_nothing_else(plan):
 
 
 def test_a_camera_scale_error_scales_alpha(plan):
-    assert _bias(plan, 5, "camera_scale")["alpha"] / 1e-3 == pytest.approx(0.005, rel=0.02)
+    """A 0.5% scale reads alpha 0.5% high where the track is linear in alpha (at 5
+    and 15 rev/s, to 7e-5 and 2e-6 of it; not without spin, where the nutation is
+    large)."""
+    for spin in (5, 15):
+        assert _bias(plan, spin, "camera_scale")["alpha"] / 1e-3 == pytest.approx(0.005, rel=1e-4)
 
 
 def test_the_roll_inertia_does_not_matter_without_spin(plan):
