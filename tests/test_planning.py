@@ -109,12 +109,16 @@ def test_the_roll_inertia_does_not_matter_without_spin(plan):
     assert _bias(plan, 0, "roll_inertia") == {"alpha": 0.0, "phase": 0.0, "spin": 0.0}
 
 
+@pytest.mark.slow
 def test_the_budget_is_where_a_full_fit_lands():
-    """The local fit from the truth is the global optimum of the perturbed track."""
+    """The local fit from the truth is the global optimum of the perturbed track (the
+    noise-free track's misfit is flagged, which sends the fit's search over the whole
+    spin range: 5 s)."""
     from malinv.planning.design import perturbed
 
     m = malinv.load_missile("report-typical")
-    plan = design(m, spins=[5.3], alphas=[3e-3], phase=0.7)
+    alone = {t.name: 0.0 for t in BUDGET if t.name != "transverse_inertia"}
+    plan = design(m, spins=[5.3], alphas=[3e-3], phase=0.7, sizes=alone)
     true_missile, _, _ = perturbed(m, "transverse_inertia", 0.01)
     run = malinv.simulate(true_missile, 3e-3, 0.7, 5.3)
     full = malinv.fit(run.to_track(), missile=m)
@@ -136,7 +140,8 @@ def test_the_verdict_names_the_dominant_term():
 
 
 def test_the_excursion_is_the_simulated_tracks_and_the_ring_is_checked():
-    plan = design(spins=[3.0, 12.0], alphas=[1e-3, 3e-3], ring_radius_in=6.0)
+    no_budget = {t.name: 0.0 for t in BUDGET}  # the excursion does not depend on it
+    plan = design(spins=[3.0, 12.0], alphas=[1e-3, 3e-3], ring_radius_in=6.0, sizes=no_budget)
     for spin in (3.0, 12.0):
         run = malinv.simulate("report-typical", 3e-3, 0.0, spin)
         radius = np.hypot(run.x, run.y) / INCH_M
@@ -161,12 +166,14 @@ def test_design_runs_on_a_users_missile_file(tmp_path):
 def test_the_command_line_writes_json_and_a_plot(tmp_path, capsys, saved_figures):
     out, png = tmp_path / "d.json", tmp_path / "d.png"
     code = main(["design", "--spin", "0:10:5", "--rate", "500,1000", "--alpha", "0.001",
-                 "--ring-radius", "6", "-o", str(out), "--plot", str(png)])  # fmt: skip
+                 "--ring-radius", "6", "--budget-at", "5", "-o", str(out),
+                 "--plot", str(png)])  # fmt: skip
     assert code == 0
     text = capsys.readouterr().out
     assert "Error budget at 5 rev/s" in text and "verdict:" in text
+    assert "Error budget at 0 rev/s" not in text and "Error budget at 10 rev/s" not in text
     data = json.loads(out.read_text())
-    assert len(data["precision"]) == 6 and [b["spin"] for b in data["budget"]] == [0, 5, 10]
+    assert len(data["precision"]) == 6 and [b["spin"] for b in data["budget"]] == [5]
     # The figure draws the JSON's numbers: the bound against spin per frame rate, and
     # the first spin's budget as bars (urad), the camera's bound first.
     (fig,) = saved_figures
@@ -188,7 +195,7 @@ def test_the_command_line_writes_json_and_a_plot(tmp_path, capsys, saved_figures
         "shows in the goodness of fit",
     ]
     terms = data["budget"][0]["terms"]
-    first = next(p for p in data["precision"] if p["spin"] == 0 and p["rate_hz"] == 500)
+    first = next(p for p in data["precision"] if p["spin"] == 5 and p["rate_hz"] == 500)
     values = [first["crb"]["alpha"] * 1e6] + [abs(b["bias"]["alpha"]) * 1e6 for b in terms]
     floor = 1e-4 * max(values)
     widths = [bar.get_width() for bar in ax_budget.patches]
@@ -240,20 +247,34 @@ def test_a_scheduler_nobody_listens_on_is_one_line_and_exit_2(command, tmp_path,
 
 
 def test_a_study_is_reproducible():
-    a = study(spins=[5.3], runs=6, seed=3)
-    b = study(spins=[5.3], runs=6, seed=3)
-    c = study(spins=[5.3], runs=6, seed=4)
+    """The seed fixes every run."""
+    a, b, c = (study(spins=[5.3], runs=2, seed=seed) for seed in (3, 3, 4))
     assert a.lines == b.lines and a.lines != c.lines
+    assert np.array_equal(a.errors[5.3, "fit"], b.errors[5.3, "fit"])
+    assert not np.any(a.errors[5.3, "fit"] == c.errors[5.3, "fit"])
 
 
 def test_the_thrust_budget_agrees_with_the_monte_carlo():
-    plan = design(spins=[5.3], alphas=[3e-3], phase=0.7)
-    mc = study(spins=[5.3], alpha=3e-3, phase=0.7, runs=40, perturb={"thrust_level": 0.01})
+    """The budget's bias (one noise-free fit) is the mean error of 10 noisy fits of
+    the perturbed truth, within 4 of its standard errors; the bias (2% of alpha) is
+    about 90 standard errors, so no run's interval holds the truth."""
+    plan = design(spins=[5.3], alphas=[3e-3], phase=0.7, sizes={"thrust_level": 0.01})
+    mc = study(spins=[5.3], alpha=3e-3, phase=0.7, runs=10, perturb={"thrust_level": 0.01})
     budget = _bias(plan, 5.3, "thrust_level")["alpha"]
     line = mc.line(5.3, "alpha")
-    assert budget > 0 and line.bias > 0
+    assert line.runs == 10 and line.failed == 0
+    assert budget == pytest.approx(3e-3 * (1.01**2 - 1), rel=3e-6)  # 1.3e-6: the law's sine
     assert abs(line.bias - budget) < 4 * line.bias_se, (line.bias, budget, line.bias_se)
-    assert line.coverage < 0.05  # a 2% bias is ~100 standard errors: the intervals miss
+    assert line.bias > 50 * line.bias_se and line.coverage == 0.0
+
+
+def _chi_band(runs: int, level: float = 0.999) -> tuple[float, float]:
+    """The ``level`` band of a sample sd over the true sd from ``runs`` normal draws."""
+    from scipy.stats import chi2
+
+    dof = runs - 1
+    lo, hi = chi2.ppf([(1 - level) / 2, (1 + level) / 2], dof)
+    return math.sqrt(lo / dof), math.sqrt(hi / dof)
 
 
 @pytest.mark.slow
@@ -278,16 +299,40 @@ def test_the_filter_in_a_study_matches_the_fit():
 
 @pytest.mark.parametrize("size, shows", [(0.001, False), (0.002, True)])
 def test_a_term_that_shows_is_the_one_the_goodness_of_fit_flags(size, shows):
+    """Five noisy tracks of the perturbed truth, fitted with the nominal model: all
+    flagged when the budget says the term shows, none when it does not. The spin is
+    searched within 1 rev/s of the truth (a tachometer's range): the fit is the full
+    search's (``test_a_narrow_spin_range_finds_the_full_searchs_fit``), at a seventh of
+    the cost of a search that a flagged fit sends over the whole range."""
     from malinv.planning.design import perturbed
 
     m = malinv.load_missile("report-typical")
-    plan = design(m, spins=[7.5], sizes={"thrust_timing": size})
+    alone = {t.name: 0.0 for t in BUDGET if t.name != "thrust_timing"}  # the other terms
+    plan = design(m, spins=[7.5], sizes=dict(alone, thrust_timing=size))
     line = next(b for b in plan.budget[7.5] if b.term == "thrust_timing")
     assert line.shows is shows
     run = malinv.simulate(perturbed(m, "thrust_timing", size)[0], 1e-3, 0.0, 7.5)
-    flagged = [not malinv.fit(run.to_track(0.02, seed), missile=m).measurement
+    results = [malinv.fit(run.to_track(0.02, seed), missile=m, spin_range=(6.5, 8.5))
                for seed in range(5)]  # fmt: skip
+    assert all(r.goodness.on_bound == () for r in results)
+    flagged = [not r.measurement for r in results]
     assert all(flagged) if shows else not any(flagged)
+
+
+@pytest.mark.slow
+def test_a_narrow_spin_range_finds_the_full_searchs_fit():
+    """The flagged track of the test above, fitted over the whole spin range and
+    over 6.5-8.5 rev/s: the same estimate and the same verdict."""
+    from malinv.planning.design import perturbed
+
+    m = malinv.load_missile("report-typical")
+    run = malinv.simulate(perturbed(m, "thrust_timing", 0.002)[0], 1e-3, 0.0, 7.5)
+    track = run.to_track(0.02, 0)
+    full, narrow = malinv.fit(track, missile=m), malinv.fit(track, missile=m, spin_range=(6.5, 8.5))
+    for name in ("alpha", "phase", "spin"):
+        assert narrow.value(name) == pytest.approx(full.value(name), rel=1e-8)
+    assert full.measurement is narrow.measurement is False
+    assert full.goodness.reasons == narrow.goodness.reasons
 
 
 def test_the_bounds_under_correlated_noise_are_the_dense_formulas():
@@ -313,19 +358,29 @@ def test_the_bounds_under_correlated_noise_are_the_dense_formulas():
     assert np.array_equal(white, white_ls)
 
 
-def test_a_study_measures_ignition_and_offsets_against_their_truth_in_si():
+@pytest.mark.parametrize(
+    "runs", [pytest.param(8, id="8 runs"), pytest.param(40, id="40 runs", marks=pytest.mark.slow)]
+)
+def test_a_study_measures_ignition_and_offsets_against_their_truth_in_si(runs):
+    """Unbiased within 4 standard errors, the scatter and the reported errors the
+    bound's within the 99.9% band of a sample sd of ``runs`` draws: 8 runs catch an
+    error of units (inches against metres is a factor 39), 40 check the calibration."""
     free = ("ignition_time", "offset")
-    mc = study(spins=[5.0], alpha=3e-3, phase=0.7, runs=30, seed=5, workers=2,
+    mc = study(spins=[5.0], alpha=3e-3, phase=0.7, runs=runs, seed=5, workers=2,
                ignition_time=0.1, offset_in=(0.3, -0.2), free=free)  # fmt: skip
+    lo, hi = _chi_band(runs)
     for name, truth in [("ignition_time", 0.1), ("offset_x", 0.3 * INCH_M),
                         ("offset_y", -0.2 * INCH_M)]:  # fmt: skip
         line = mc.line(5.0, name)
-        assert line.truth == truth and line.failed == 0
+        assert line.truth == truth and line.failed == 0 and line.runs == runs
         assert abs(line.bias) < 4 * line.bias_se, (name, line.bias, line.bias_se)
-        assert 0.6 < line.ratio < 1.4 and 0.6 < line.honesty < 1.4, (name, line)
+        assert lo < line.ratio < hi and 1 / hi < line.honesty < 1 / lo, (name, line)
 
 
-def test_correlated_noise_in_a_study_is_ar1_and_only_the_hac_intervals_cover():
+def test_a_studys_correlated_noise_is_ar1_of_the_stated_sd():
+    """20 tracks (48,000 noise values): the lag-one correlation within 0.012 of 0.8
+    (4 standard errors) and the sd within 3% of 0.02 in (3 standard errors of an
+    AR(1) sample of that size)."""
     from malinv.planning.design import true_track
     from malinv.planning.study import tracks_for
 
@@ -334,7 +389,13 @@ def test_correlated_noise_in_a_study_is_ar1_and_only_the_hac_intervals_cover():
     tracks = tracks_for(m, setting, 0.02, 20, 1, 0, {}, noise_rho=0.8)
     noise = np.concatenate([np.stack([k.x - x, k.y - y]) for k in tracks])
     lag1 = np.mean(noise[:, 1:] * noise[:, :-1]) / np.mean(noise**2)
-    assert abs(lag1 - 0.8) < 0.02 and abs(noise.std() / (0.02 * INCH_M) - 1) < 0.03
+    assert abs(lag1 - 0.8) < 0.012 and abs(noise.std() / (0.02 * INCH_M) - 1) < 0.03
+    lag2 = np.mean(noise[:, 2:] * noise[:, :-2]) / np.mean(noise**2)
+    assert abs(lag2 - 0.64) < 0.02  # AR(1): rho^2 at lag two
+
+
+@pytest.mark.slow
+def test_under_correlated_noise_only_the_hac_intervals_cover():
     mc = study(spins=[5.0], alpha=3e-3, phase=0.0, runs=40, seed=2, workers=2, noise_rho=0.8)
     for name in ("alpha", "phase", "spin"):
         line = mc.line(5.0, name)
