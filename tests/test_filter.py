@@ -32,11 +32,12 @@ INCH = 0.0254
 
 UNBALANCE = {"cg_offset_x": 0.004 * INCH, "cg_offset_y": -0.002 * INCH, "tilt_x": 3e-5,
              "tilt_y": 2e-5}  # fmt: skip
+DROPOUTS = (12, 13, 25, 35, 40, 41, 120, 200)
 
 
 def _replay_case(extras: tuple[str, ...], n: int = 260, unbalance: dict | None = None):
-    """A short jittered track with dropouts, and a prior for the layout (``unbalance``:
-    the missile's, fixed or as states)."""
+    """A short jittered track (``n`` samples) with the ``DROPOUTS`` it holds, and a prior
+    for the layout (``unbalance``: the missile's, fixed or as states)."""
     m = load_missile("report-typical")
     rng = np.random.default_rng(7)
     t = np.arange(n) / 1000.0 + rng.uniform(-2e-4, 2e-4, n)
@@ -45,7 +46,7 @@ def _replay_case(extras: tuple[str, ...], n: int = 260, unbalance: dict | None =
                           **(unbalance or {}))  # fmt: skip
     track = run.to_track(0.02, 3)
     meas = np.stack([track.x + 0.1 * INCH, track.y - 0.05 * INCH], axis=1)
-    meas[[k for k in (40, 41, 120, 200) if k < n]] = np.nan  # dropouts: predict-only steps
+    meas[[k for k in DROPOUTS if k < n]] = np.nan  # dropouts: predict-only steps
     fixed = (0.03, 1.0, 0.1 * INCH, -0.05 * INCH,
              *(unbalance or dict.fromkeys(ukf.UNBALANCE, 0.0)).values())  # fmt: skip
     layout = ukf.Layout(extras, fixed)
@@ -62,9 +63,14 @@ def _replay_case(extras: tuple[str, ...], n: int = 260, unbalance: dict | None =
     return Setup(m), layout, t, meas, x0, np.diag(var), np.array([1.0, 0, 0, 0]), R
 
 
+@pytest.mark.parametrize(
+    "n", [pytest.param(40, id="40 steps"), pytest.param(260, id="260", marks=pytest.mark.slow)]
+)
 @pytest.mark.parametrize("extras", [(), ("ignition_time", "thrust_scale", "offset_x", "offset_y")])
-def test_the_compiled_filter_equals_filterpy(extras):
-    _compiled_equals_filterpy(_replay_case(extras))
+def test_the_compiled_filter_equals_filterpy(extras, n):
+    """Step for step (stock filterpy takes 35 ms a step: 40 steps by default, through
+    the ignition at 30 ms and four dropouts; all 260 in the slow run)."""
+    _compiled_equals_filterpy(_replay_case(extras, n))
 
 
 def test_with_the_unbalance_fixed_and_as_states_the_compiled_filter_equals_filterpy():
@@ -106,7 +112,7 @@ def _compiled_equals_filterpy(args):
     np.testing.assert_allclose(fast.nis, ref.nis, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(fast.q_end, ref.q_end, rtol=0, atol=1e-12)
     # Dropouts are predict-only steps.
-    dropouts = [k for k in (40, 41, 120, 200) if k < len(fast.nis)]
+    dropouts = [k for k in DROPOUTS if k < len(fast.nis)]
     assert np.isnan(fast.nis[dropouts]).all()
     assert np.isfinite(np.delete(fast.nis, dropouts)).all()
 
