@@ -1,6 +1,7 @@
 """Fuzzing: random and mutated track texts, missile files and option values never
-raise anything but malinv's own errors. Derandomized (the same examples every run)
-and budgeted to stay well under 30 s; ``benchmarks/fuzz.py`` runs longer."""
+raise anything but malinv's own errors. Derandomized (the same examples every run),
+200 examples a test (``MALINV_FUZZ_EXAMPLES`` sets another number), about 5 s in
+all; ``benchmarks/fuzz.py`` runs 20000 a test."""
 
 from __future__ import annotations
 
@@ -17,7 +18,8 @@ from malinv.io.track import parse_track
 ROOT = Path(__file__).parents[1]
 TRACK = (ROOT / "data" / "track_15rps_mm.csv").read_text()[:6000]
 MISSILE = (ROOT / "src" / "malinv" / "missiles" / "report-typical.toml").read_text()
-EXAMPLES = int(__import__("os").environ.get("MALINV_FUZZ_EXAMPLES", "600"))
+EXAMPLES = int(__import__("os").environ.get("MALINV_FUZZ_EXAMPLES", "200"))
+PARSER = build_parser()  # one parser parses every example (7 ms to build)
 FUZZ = settings(
     derandomize=True, deadline=None, max_examples=EXAMPLES,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
@@ -74,7 +76,7 @@ def test_option_values(fix, free, spin_range):
     _safe(parse_names, free, "--free")
     _safe(parse_range, spin_range, "--spin-range")
     argv = ["fit", "t.csv", "--fix", fix, "--free", free, "--spin-range", spin_range]
-    _safe(build_parser().parse_args, argv)
+    _safe(PARSER.parse_args, argv)
 
 
 @settings(derandomize=True, deadline=None, max_examples=max(EXAMPLES // 20, 10),
