@@ -53,14 +53,20 @@ def test_tracks_the_model_cannot_make_are_not_measurements(kind):
     ids=["typical fitted as square wave", "square wave fitted as typical",
          "report units fitted as consistent", "consistent fitted as report units"],
 )  # fmt: skip
-def test_a_wrong_missile_or_wrong_units_is_not_a_measurement(simulated, fitted):
-    # (At high spin and small alpha a report-unit track can be indistinguishable from
-    # a consistent one with a smaller alpha: no test can or should fire there.)
-    for k, (alpha, spin) in enumerate([(2e-3, 5.3), (3e-3, 2.0)]):
-        track = noisy_track(alpha, 0.6, spin, seed=40 + k, **simulated)
-        result = fit(track, **fitted)
-        assert not result.goodness.ok, (simulated, fitted, alpha, spin, result)
-        assert not result.measurement
+@pytest.mark.parametrize(
+    ("k", "alpha", "spin"),
+    [(0, 2e-3, 5.3), pytest.param(1, 3e-3, 2.0, marks=pytest.mark.slow)],
+    ids=["2 mrad at 5.3 rev/s", "3 mrad at 2 rev/s"],
+)
+def test_a_wrong_missile_or_wrong_units_is_not_a_measurement(simulated, fitted, k, alpha, spin):
+    """Two tracks each (the second in the slow run: each flagged fit searches the
+    whole spin range, 2-5 s). (At high spin and small alpha a report-unit track can be
+    indistinguishable from a consistent one with a smaller alpha: no test can or
+    should fire there.)"""
+    track = noisy_track(alpha, 0.6, spin, seed=40 + k, **simulated)
+    result = fit(track, **fitted)
+    assert not result.goodness.ok, (simulated, fitted, alpha, spin, result)
+    assert not result.measurement and result.goodness.on_bound == ()
 
 
 def test_stated_camera_noise_far_below_the_residuals_warns():
