@@ -3,10 +3,21 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
-import numpy as np
-import pytest
+# One BLAS thread in the tests and in the processes they start (set before numpy
+# loads OpenBLAS): on 2 shared cores OpenBLAS's threads cost far more than they give,
+# e.g. the SVD of the scan's 1151 x 301 calibration rows takes 2.2 s of CPU on two
+# threads and 0.24 s on one, and a fit of a pure-noise track 2.8 s against 0.6 s.
+for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_name, "1")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from threadpoolctl import threadpool_limits  # noqa: E402
+
+_ONE_BLAS_THREAD = threadpool_limits(1)  # in case numpy was loaded before this file
 
 DATA = Path(__file__).parent / "data"
 REFERENCE = DATA / "reference"
