@@ -14,7 +14,6 @@ from pathlib import Path
 
 import pytest
 
-from conftest import assert_drawn
 from malinv.cli import main
 
 DATA = Path(__file__).parents[1] / "data"
@@ -84,14 +83,14 @@ def test_a_device_is_written_through_not_replaced(track):
 
 
 def test_plot_formats_follow_the_extension(track, tmp_path, capsys, saved_figures):
-    """Each extension gives a whole document of that format, the figure's size (11 x
-    4.8 in: 792 x 345.6 pt, 1210 x 528 px at 110 dpi), the PNG with its lines drawn."""
+    """.pdf and .svg give whole documents of that format, the figure's size (11 x 4.8
+    in: 792 x 345.6 pt), the SVG with a group for each line (.png: the fit's CLI test
+    checks the image it draws); any other extension is refused."""
     import xml.etree.ElementTree as ET
 
-    for ext in ("png", "pdf", "svg"):
+    for ext in ("pdf", "svg"):
         assert main(["fit", str(track), "--plot", str(tmp_path / f"fit.{ext}")]) == 0
-    png, _, svg = saved_figures
-    assert_drawn(tmp_path / "fit.png", png, 110)
+    _, svg = saved_figures
     data = (tmp_path / "fit.pdf").read_bytes()
     assert data.startswith(b"%PDF-") and data.rstrip().endswith(b"%%EOF")
     assert re.findall(rb"/MediaBox \[ ?([0-9. ]+?) ?\]", data) == [b"0 0 792 345.6"]

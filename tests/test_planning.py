@@ -25,10 +25,16 @@ DATA = Path(__file__).parents[1] / "data"
 SPINS = [0, 2, 5, 10, 15]
 
 
+READ = ("thrust_level", "camera_rotation", "camera_scale", "roll_inertia")
+
+
 @pytest.fixture(scope="module")
 def plan():
+    """The bound at five spins; the budget (the terms the tests read, the others
+    sized 0) at three."""
+    others = {t.name: 0.0 for t in BUDGET if t.name not in READ}
     return design("report-typical", spins=SPINS, alphas=[1e-3], noise_in=0.02,
-                  budget_spins=[0, 5, 15])  # fmt: skip
+                  budget_spins=[0, 5, 15], sizes=others)  # fmt: skip
 
 
 def finite_difference_bound(spin: float, alpha: float = 1e-3, rel: float = 1e-5) -> dict:
