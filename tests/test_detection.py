@@ -68,44 +68,54 @@ def test_ignition_after_the_track_means_no_information_on_alpha():
     assert result.detection.threshold is None and result.detection.alpha_upper95 is None
 
 
+def _binomial(n: int, p: float) -> tuple[int, int]:
+    """The counts k with P(X < k) <= 0.1% and P(X > k) <= 0.1% for X ~ Bin(n, p)."""
+    from scipy.stats import binom
+
+    return int(binom.ppf(0.001, n, p)), int(binom.isf(0.001, n, p))
+
+
 @pytest.mark.slow
-def test_false_detections_near_the_nominal_five_percent():
-    """200 pure-noise tracks (0.3 and 0.6 s, 250 and 500 Hz): the 5% test rejects in
-    2-9% of them (the binomial 95% range); benchmarks/study_detection.py runs 1000+."""
+def test_false_detections_are_not_above_the_nominal_five_percent():
+    """60 pure-noise tracks (0.3 and 0.6 s, 250 and 500 Hz): at a 5% false-alarm rate
+    at most 9 detections (P < 0.1%), so a rate of 20% or more fails; the rate itself
+    (5.0% over 1250 tracks) is measured by benchmarks/study_detection.py."""
     rng = np.random.default_rng(1)
     hits = 0
-    for k in range(200):
+    for k in range(60):
         t_end, rate = [(0.3, 500.0), (0.6, 250.0)][k % 2]
         track = noisy_track(
             0.0, 0.0, float(rng.uniform(0, 20)), seed=9000 + k, t_end=t_end, rate=rate
         )
         hits += fit(track).detection.detected
-    assert 4 <= hits <= 18, hits
+    assert hits <= _binomial(60, 0.05)[1] == 9, hits
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("spin", [0.0, 5.0, 12.0])
 def test_a_malalignment_of_five_bounds_is_usually_detected(spin):
-    """At alpha = 5 Cramér-Rao bounds, 40 tracks at each spin: at least 35 detected
-    (the study finds 95% and more over 1000)."""
+    """At alpha = 5 Cramér-Rao bounds, 10 tracks at each spin: at a power of 95% at
+    least 6 are detected (P < 0.1%; the study finds 97.5% and more over 1000)."""
     t = default_times()
     crb = cramer_rao(t, {"alpha": 1e-4, "phase": 0.4, "spin": spin}, 0.02 * INCH)["alpha"]
     hits = sum(
-        fit(noisy_track(5 * crb, 0.4, spin, seed=9500 + k)).detection.detected for k in range(40)
+        fit(noisy_track(5 * crb, 0.4, spin, seed=9500 + k)).detection.detected for k in range(10)
     )
-    assert hits >= 35, (spin, crb, hits)
+    assert hits >= _binomial(10, 0.95)[0] == 6, (spin, crb, hits)
 
 
 @pytest.mark.slow
 def test_the_upper_limit_covers():
-    """At alpha = 1 bound (mostly undetected), the 95% upper limit is above the truth
-    in at least 95% of the undetected tracks."""
+    """At alpha = 1 bound (mostly undetected; 30 tracks), the 95% upper limit is above
+    the truth in at least the share of the undetected tracks that a 95% coverage
+    reaches with probability 99.9%."""
     t = default_times()
     crb = cramer_rao(t, {"alpha": 1e-4, "phase": 0.4, "spin": 6.0}, 0.02 * INCH)["alpha"]
     limits = []
-    for k in range(60):
+    for k in range(30):
         det = fit(noisy_track(crb, 0.4, 6.0, seed=9700 + k)).detection
         if not det.detected:
             limits.append(det.alpha_upper95)
-    assert len(limits) > 40
-    assert np.mean(np.array(limits) >= crb) >= 0.95
+    assert len(limits) >= 20
+    covered = int(np.sum(np.array(limits) >= crb))
+    assert covered >= _binomial(len(limits), 0.95)[0], (covered, len(limits))

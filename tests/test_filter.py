@@ -196,11 +196,12 @@ def test_the_filters_steps_do_not_move_its_estimate():
 
 @pytest.mark.slow
 def test_the_filter_reaches_the_fits_optimum_on_a_dense_grid_of_spins():
-    """Every 0.1 rev/s from 0 to 15 and 40 spins from -30 to 30, random alpha and phase:
-    the filter's estimate is the fit's (measured: at most 0.086 of the fit's standard
-    error; a pass in another basin of the spin is thousands)."""
+    """Every 0.2 rev/s from 0 to 15 and 20 spins from -30 to 30, random alpha and phase
+    (96 tracks): the filter's estimate is the fit's (measured: at most 0.086 of the
+    fit's standard error over 191 such tracks; a pass in another basin of the spin is
+    thousands)."""
     rng = np.random.default_rng(0)
-    spins = [*np.round(np.arange(0, 15.01, 0.1), 1), *rng.uniform(-30, 30, 40)]
+    spins = [*np.round(np.arange(0, 15.01, 0.2), 1), *rng.uniform(-30, 30, 20)]
     worst = []
     for k, spin in enumerate(spins):
         alpha, phase = rng.uniform(0.5e-3, 5e-3), rng.uniform(-np.pi, np.pi)

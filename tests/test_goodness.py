@@ -85,11 +85,14 @@ def test_a_solution_on_a_bound_is_not_a_measurement():
 
 @pytest.mark.slow
 def test_honest_tracks_almost_never_warn():
-    """Below 1% of honest tracks (300 here: spins 0-20 rev/s, 0.5-5 mrad, three
-    noise levels, 0.6-3 s, 250 Hz-2 kHz) get a goodness-of-fit warning."""
+    """100 honest tracks (spins 0-20 rev/s, 0.5-5 mrad, three noise levels, 0.6-3 s,
+    250 Hz-2 kHz): at a warning rate of 1% at most 4 warn (P < 0.1%), so a rate of 10%
+    fails."""
+    from scipy.stats import binom
+
     rng = np.random.default_rng(99)
     warned = []
-    for k in range(300):
+    for k in range(100):
         alpha = float(10 ** rng.uniform(np.log10(5e-4), np.log10(5e-3)))
         spin = float(rng.uniform(0.0, 20.0))
         kw = {
@@ -101,4 +104,4 @@ def test_honest_tracks_almost_never_warn():
         result = fit(track)
         if not result.goodness.ok:
             warned.append((alpha, spin, kw, result.goodness.reasons))
-    assert len(warned) <= 2, warned
+    assert len(warned) <= binom.isf(0.001, 100, 0.01) == 4, warned

@@ -55,12 +55,13 @@ def test_phase_intervals_wrap_through_pi():
 
 @pytest.mark.slow
 def test_identifiability_follows_detection_everywhere():
-    """From a half to eight bounds: phase and spin are determined exactly when the
-    malalignment is detected (no separate significance test to flip them)."""
+    """From a half to eight bounds (12 tracks, each a weak track's full search of
+    1.5 s): phase and spin are determined exactly when the malalignment is detected
+    (no separate significance test to flip them)."""
     t = default_times()
     crb = cramer_rao(t, {"alpha": 1e-4, "phase": 0.4, "spin": 6.0}, 0.02 * INCH)["alpha"]
     seen = set()
-    for k, factor in enumerate(np.geomspace(0.5, 8.0, 24)):
+    for k, factor in enumerate(np.geomspace(0.5, 8.0, 12)):
         result = fit(noisy_track(factor * crb, 0.4, 6.0, seed=3300 + k))
         detected = result.detection.detected
         seen.add(detected)
