@@ -118,7 +118,8 @@ def test_bad_options_fail_once_before_the_batch(lot):
         batch.fit_many(lot, estimator="guess")
 
 
-def test_the_command_line_writes_one_row_per_track_and_exits_1(lot, tmp_path, capsys):
+def test_the_command_line_writes_one_row_per_track_and_exits_1(lot, serial_rows, tmp_path,
+                                                               capsys):  # fmt: skip
     out = tmp_path / "results.csv"
     assert main(["batch", str(lot[0].parent), "-o", str(out)]) == 1
     rows = _read(out)
@@ -128,6 +129,7 @@ def test_the_command_line_writes_one_row_per_track_and_exits_1(lot, tmp_path, ca
     assert captured.err.count("malinv: failed:") == 2
     good = tmp_path / "good.csv"
     assert main(["batch", str(lot[0]), str(lot[1]), "-o", str(good)]) == 0
+    assert _stable(_read(good)) == _stable(serial_rows[:2])
 
 
 def test_the_batch_report_counts_the_rows_and_names_each_failed_track_once():

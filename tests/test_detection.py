@@ -20,7 +20,13 @@ def test_pure_noise_is_not_detected_and_gets_an_upper_limit():
     assert det.detected is False and det.p_value > 0.05
     assert det.statistic < det.threshold
     alpha = result.parameters["alpha"]
-    assert det.alpha_upper95 is not None and 0 < det.alpha_upper95 < 1e-3
+    # The limit is set where alpha is least determined, at the fastest spin searched
+    # (50 rev/s, one bound 5.9e-5 rad): with no signal a few bounds (2.5 here, 2.5-2.7
+    # over three seeds).
+    t = default_times()
+    fastest = cramer_rao(t, {"alpha": 1e-6, "phase": 0.0, "spin": 50.0}, 0.02 * INCH,
+                         free=["alpha", "phase"])["alpha"]  # fmt: skip
+    assert 1.5 * fastest < det.alpha_upper95 < 3.5 * fastest, det.alpha_upper95 / fastest
     assert alpha.identifiable and alpha.ci95 == (0.0, det.alpha_upper95)
     for name in ("phase", "spin"):
         est = result.parameters[name]

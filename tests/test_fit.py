@@ -183,9 +183,19 @@ def test_cli_text_json_output_and_plot(tmp_path, capsys, saved_figures):
     lo, hi = params["alpha"]["ci95"]
     assert lo < truth["alpha"] < hi
 
+    # The text report of a millimetre track with dropouts: the samples counted, and
+    # the table's alpha (mrad), phase and spin interval holding the file's truth.
     assert main(["fit", str(DATA / "track_15rps_mm.csv")]) == 0
     text = capsys.readouterr().out
-    assert "25 dropouts skipped" in text and "mrad" in text and "+/-" in text
+    truth = json.loads((DATA / "truth.json").read_text())["track_15rps_mm.csv"]
+    assert "1176 samples, t = 0 to 1.2 s, 25 dropouts skipped" in text
+    assert "noise sigma 0." in text and text.count(" mm") >= 3
+    rows = {line.split()[0]: line for line in text.splitlines() if line.startswith("  ")}
+    for name, unit, scale in (("alpha", "mrad", 1e3), ("phase", "rad", 1), ("spin", "rev/s", 1)):
+        cells = rows[name].split()
+        assert cells[2] == "+/-" and cells[4] == unit, rows[name]
+        lo, hi = map(float, re.search(r"\[(\S+), (\S+?)\]", rows[name]).groups())
+        assert lo < truth[name] * scale < hi, (name, lo, hi)
 
 
 def _check_fit_figure(figures, png, printed) -> None:

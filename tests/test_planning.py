@@ -157,7 +157,10 @@ def test_the_excursion_is_the_simulated_tracks_and_the_ring_is_checked():
         hit = run.t[np.argmax(radius >= 6.0)] if (radius >= 6.0).any() else None
         assert e["hits_ring_at_s"] == hit
     assert plan.excursion[3.0]["hits_ring_at_s"] is not None
-    assert plan.excursion[12.0]["clearance_in"] > 0
+    fast = malinv.simulate("report-typical", 3e-3, 0.0, 12.0)
+    clearance = 6.0 - np.hypot(fast.x, fast.y).max() / INCH_M
+    assert plan.excursion[12.0]["clearance_in"] == pytest.approx(clearance, rel=1e-12)
+    assert clearance > 0
     assert "hits the 6 in ring" in plan.verdict[3.0]["text"]
 
 
