@@ -33,8 +33,17 @@ def _synthetic(kind: str) -> Track:
     return Track(t, x + e[0], y + e[1], "in")
 
 
-@pytest.mark.parametrize("kind", ["constant", "sine", "random walk", "drift"])
+@pytest.mark.parametrize(
+    "kind",
+    [
+        "constant",
+        "sine",
+        *(pytest.param(k, marks=pytest.mark.slow) for k in ("random walk", "drift")),
+    ],
+)
 def test_tracks_the_model_cannot_make_are_not_measurements(kind):
+    """A constant offset and a sine by default; a random walk and a drift in the slow
+    run (each flagged fit searches the whole spin range)."""
     result = fit(_synthetic(kind))
     assert not result.goodness.ok and not result.measurement
     assert any("not a measurement" in w for w in result.warnings)

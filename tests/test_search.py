@@ -72,8 +72,11 @@ def test_every_tenth_of_a_rev_per_second_from_0_to_15(share):
             _check(noisy_track(**truth, seed=1000 + k), truth)
 
 
-@pytest.mark.parametrize("t_end", [2.0, 3.0, 5.0, 10.0])
+@pytest.mark.parametrize(
+    "t_end", [3.0, *(pytest.param(t, marks=pytest.mark.slow) for t in (2.0, 5.0, 10.0))]
+)
 def test_long_tracks_record_the_swing_after_burnout(t_end):
+    """3 s by default; 2, 5 and 10 s in the slow run."""
     rng = np.random.default_rng(int(t_end * 10))
     for k, spin in enumerate([0.7, 5.3, 12.4]):
         truth = _truth(rng, spin)
@@ -83,9 +86,16 @@ def test_long_tracks_record_the_swing_after_burnout(t_end):
 
 @pytest.mark.parametrize(
     ("rate", "spins"),
-    [(100.0, [3.1, 18.6, 44.0]), (300.0, [9.7, 31.3]), (3000.0, [2.2, 27.5]), (10000.0, [6.4])],
+    [
+        (100.0, [3.1, 18.6, 44.0]),
+        pytest.param(300.0, [9.7, 31.3], marks=pytest.mark.slow),
+        (3000.0, [2.2, 27.5]),
+        pytest.param(10000.0, [6.4], marks=pytest.mark.slow),
+    ],
 )
 def test_slow_and_fast_cameras(rate, spins):
+    """100 Hz (spins past the Nyquist frequency) and 3 kHz by default; 300 Hz and
+    10 kHz in the slow run."""
     rng = np.random.default_rng(int(rate))
     for k, spin in enumerate(spins):
         truth = _truth(rng, spin)
@@ -93,13 +103,19 @@ def test_slow_and_fast_cameras(rate, spins):
         _check(track, truth)
 
 
-def test_high_and_negative_spins():
+@pytest.mark.parametrize(
+    "k", [2, 4, *(pytest.param(k, marks=pytest.mark.slow) for k in (0, 1, 3))],
+    ids=lambda k: f"{[22.3, 36.8, 49.5, -7.3, -31.1][k]} rev/s",
+)  # fmt: skip
+def test_high_and_negative_spins(k):
+    """49.5 and -31.1 rev/s by default; 22.3, 36.8 and -7.3 in the slow run (the same
+    tracks: the truths drawn in order)."""
     rng = np.random.default_rng(5)
-    for k, spin in enumerate([22.3, 36.8, 49.5, -7.3, -31.1]):
+    for j, spin in enumerate([22.3, 36.8, 49.5, -7.3, -31.1]):
         truth = _truth(rng, spin)
         truth["alpha"] *= 4  # the response falls as spin^-1.8
-        track = noisy_track(**truth, seed=4000 + k)
-        _check(track, truth)
+        if j == k:
+            _check(noisy_track(**truth, seed=4000 + j), truth)
 
 
 @pytest.mark.parametrize("ignition", [0.05, 0.4, 1.5])

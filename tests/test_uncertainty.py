@@ -25,6 +25,7 @@ def test_stderr_matches_the_cramer_rao_bound():
         assert result.parameters[name].stderr == pytest.approx(crb, rel=0.1), name
 
 
+@pytest.mark.slow
 def test_robust_stderr_follows_the_scatter_of_glitched_tracks():
     """Huber's sandwich with the loss weights: on tracks with 3% glitches of 1 in the
     soft_l1 standard error agrees with the Monte Carlo scatter (40 tracks) to within
