@@ -206,7 +206,7 @@ def _check_fit_figure(figures, png, printed) -> None:
     assert_drawn(png, fig, 110)
     ax_xy, ax_res = fig.axes
     assert (ax_xy.get_xlabel(), ax_xy.get_ylabel()) == ("X [in]", "Y [in]")
-    assert (ax_res.get_xlabel(), ax_res.get_ylabel()) == ("t [s]", "measured - fitted [in]")
+    assert (ax_res.get_xlabel(), ax_res.get_ylabel()) == ("t [s]", "measured - fitted model [in]")
     sigma = printed["noise_sigma"]["value"]
     assert legend_labels(ax_xy) == ["measured", "fitted model", "pivot (below the ball joint)"]
     assert legend_labels(ax_res) == [
