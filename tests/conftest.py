@@ -134,18 +134,19 @@ def assert_drawn(png, fig, dpi: float, min_pixels: int = 3) -> np.ndarray:
     image = imread(png)
     width, height = fig.get_size_inches() * dpi
     assert image.shape[:2] == (round(height), round(width)), (image.shape, width, height)
-    rgb = image[..., :3]
+    dark = 1.0 - image[..., :3]  # ink: 0 on white
     for ax in fig.axes:
         box = ax.get_position()
-        rows = slice(round(height * (1 - box.y1)) + 3, round(height * (1 - box.y0)) - 3)
-        cols = slice(round(width * box.x0) + 3, round(width * box.x1) - 3)
-        inside = np.zeros(rgb.shape[:2], bool)
-        inside[rows, cols] = True
+        top, left = round(height * (1 - box.y1)) + 3, round(width * box.x0) + 3
+        crop = dark[top : round(height * (1 - box.y0)) - 3, left : round(width * box.x1) - 3]
+        inside = np.ones(crop.shape[:2], bool)
         legend = ax.get_legend()
         if legend is not None:
             lb = _fraction_box(fig, legend)
-            inside[round(height * (1 - lb.y1)) - 2 : round(height * (1 - lb.y0)) + 2,
-                   round(width * lb.x0) - 2 : round(width * lb.x1) + 2] = False  # fmt: skip
+            r0, c0 = round(height * (1 - lb.y1)) - 2 - top, round(width * lb.x0) - 2 - left
+            inside[max(r0, 0) : max(round(height * (1 - lb.y0)) + 2 - top, 0),
+                   max(c0, 0) : max(round(width * lb.x1) + 2 - left, 0)] = False  # fmt: skip
+        counts = {}  # by ink: lines of one colour share the count
         (x0, x1), (y0, y1) = sorted(ax.get_xlim()), sorted(ax.get_ylim())
         for line in ax.get_lines():
             x, y = (np.asarray(v, float) for v in line.get_data())
@@ -166,9 +167,11 @@ def assert_drawn(png, fig, dpi: float, min_pixels: int = 3) -> np.ndarray:
                 continue
             a = line.get_alpha()
             ink = (1.0 - np.array(to_rgb(colour))) * (1.0 if a is None else a)
-            # Pixels of this colour over white at half coverage or more (antialiasing).
-            share = ((1.0 - rgb) @ ink) / (ink @ ink)
-            off = np.linalg.norm((1.0 - rgb) - share[..., None] * ink, axis=2)
-            count = int(np.sum((share > 0.5) & (off < 0.1) & inside))
-            assert count >= min_pixels, (ax.get_title(), line.get_label(), count)
+            key = tuple(ink)
+            if key not in counts:
+                # Pixels of this colour over white at half coverage or more (antialiasing).
+                share = (crop @ ink) / (ink @ ink)
+                off = np.linalg.norm(crop - share[..., None] * ink, axis=2)
+                counts[key] = int(np.sum((share > 0.5) & (off < 0.1) & inside))
+            assert counts[key] >= min_pixels, (ax.get_title(), line.get_label(), counts[key])
     return image
