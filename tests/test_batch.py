@@ -219,10 +219,13 @@ def test_ctrl_c_keeps_the_finished_rows(lot, tmp_path):
     assert [r["track"] for r in _read(out)] == [str(p) for p in lot]
 
 
-def test_a_batch_killed_with_sigkill_and_resumed_is_an_uninterrupted_run(tmp_path):
-    lot = _lot(tmp_path / "lot", 24, bad=(6,))
+def test_a_batch_killed_with_sigkill_and_resumed_is_an_uninterrupted_run(tmp_path, capsys):
+    """Killed after five rows of twelve (a fit takes 0.1-0.3 s: the kill lands mid-run;
+    the uninterrupted run is the same command in this process)."""
+    lot = _lot(tmp_path / "lot", 12, bad=(6,))
     whole, out = tmp_path / "whole.csv", tmp_path / "killed.csv"
-    subprocess.run([*EXE, "batch", str(tmp_path / "lot"), "-o", str(whole)], check=False)
+    assert main(["batch", str(tmp_path / "lot"), "-o", str(whole)]) == 1
+    capsys.readouterr()
     proc = subprocess.Popen([*EXE, "batch", str(tmp_path / "lot"), "-o", str(out)])
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
@@ -232,7 +235,7 @@ def test_a_batch_killed_with_sigkill_and_resumed_is_an_uninterrupted_run(tmp_pat
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     done = _read(out)
-    assert 5 <= len(done) < 24, len(done)
+    assert 5 <= len(done) < 12, len(done)
     code = subprocess.run([*EXE, "batch", str(tmp_path / "lot"), "-o", str(out), "--resume"],
                           capture_output=True, text=True).returncode  # fmt: skip
     assert code == 1  # one malformed track
