@@ -59,9 +59,12 @@ class MalinvWarning(UserWarning):
     """A caveat malinv raises itself (the command line prints it as one line)."""
 
 
-def finite(source: str, name: str, value: float) -> float:
+def finite(source: str, name: str, value: object) -> float:
     """``value`` as a float, or an :class:`InputError` naming ``name`` if not finite."""
-    number = float(value)
+    try:
+        number = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError, OverflowError):
+        raise InputError(source, name, f"expected a number, got {value!r:.40}") from None
     if not math.isfinite(number):
         raise InputError(source, name, f"must be a finite number, got {number}")
     return number

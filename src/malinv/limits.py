@@ -1,0 +1,298 @@
+"""What malinv accepts: the range of every value a user gives, the work a command may
+do, and the checks that hold the Python API's arguments to them.
+
+The ranges are physical (a camera's noise, a frame rate, a spin the model is made
+for); the work limits keep every command to minutes and to memory in proportion to
+its input. The command line parses its options against the same :class:`Range`
+objects, and the API's entry points check their arguments with the functions here,
+so a bad value is one :class:`~malinv.errors.InputError` whichever way it comes.
+``docs/cli.md`` lists them all (its table is generated from :data:`RANGES` and
+:data:`WORK`).
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+from .errors import InputError
+from .parameters import IGNITION_MARGIN_S, MAX_ALPHA_RAD, MAX_SPIN_REV_S, THRUST_SCALE_RANGE
+
+
+@dataclass(frozen=True)
+class Range:
+    """An interval a value must lie in.
+
+    Attributes
+    ----------
+    what
+        What the value is, in words.
+    lo, hi
+        The bounds, in ``unit``.
+    unit
+        The unit of the bounds.
+    lo_open, hi_open
+        Whether a bound itself is excluded.
+    """
+
+    what: str
+    lo: float
+    hi: float
+    unit: str
+    lo_open: bool = False
+    hi_open: bool = False
+
+    def holds(self, value: float) -> bool:
+        """Whether ``value`` (in ``unit``) lies in the range."""
+        above = value > self.lo if self.lo_open else value >= self.lo
+        below = value < self.hi if self.hi_open else value <= self.hi
+        return above and below
+
+    def text(self, factor: float = 1.0, unit: str | None = None) -> str:
+        """The range in words, e.g. ``"above 10 and at most 1e+06 Hz"``, in ``unit``
+        (``factor`` of this range's unit in one of it; default: this range's)."""
+        lo, hi = self.lo / factor, self.hi / factor
+        shown = self.unit if unit is None else unit
+        suffix = "" if shown == "1" else f" {shown}"
+        if self.lo_open and self.hi_open:
+            return f"strictly between {lo:.3g} and {hi:.3g}{suffix}"
+        if self.lo_open:
+            return f"above {lo:.3g} and at most {hi:.3g}{suffix}"
+        if self.hi_open:
+            return f"from {lo:.3g} to below {hi:.3g}{suffix}"
+        return f"from {lo:.3g} to {hi:.3g}{suffix}"
+
+    def check(
+        self, value: object, source: str, where: str, factor: float = 1.0, unit: str | None = None
+    ) -> float:
+        """``value`` as a float, or an :class:`InputError` naming ``source`` and
+        ``where`` when it is not a finite number in the range. ``value`` is in
+        ``unit``, of which one is ``factor`` of this range's unit."""
+        number = real(value, source, where)
+        if not self.holds(number * factor):
+            shown = self.unit if unit is None else unit
+            suffix = "" if shown == "1" else f" {shown}"
+            raise InputError(
+                source, where, f"{number:.6g}{suffix} is outside the {self.what} range: "
+                f"{self.text(factor, unit)}",
+            )  # fmt: skip
+        return number
+
+
+# The physical ranges (SI but for the spin's rev/s).
+ALPHA = Range("malalignment", 0.0, MAX_ALPHA_RAD, "rad")
+SIGNED_ALPHA = Range("malalignment", -MAX_ALPHA_RAD, MAX_ALPHA_RAD, "rad")  # simulate
+PHASE = Range("thrust phase", -2.0 * math.pi, 2.0 * math.pi, "rad")
+SPIN = Range("spin", -MAX_SPIN_REV_S, MAX_SPIN_REV_S, "rev/s")
+THRUST_SCALE = Range("thrust scale", *THRUST_SCALE_RANGE, "1")
+NOISE = Range("camera noise", 1e-9, 1.0, "m")  # sigma on x and on y: 1 nm to 1 m
+RATE = Range("frame rate", 10.0, 1e6, "Hz", lo_open=True)  # slower: t read as ms
+DURATION = Range("duration", 0.0, 100.0, "s", lo_open=True)
+OFFSET = Range("track offset", -10.0, 10.0, "m")
+RING = Range("ring radius", 0.0, 10.0, "m", lo_open=True)
+NOISE_RHO = Range("noise correlation", -1.0, 1.0, "1", lo_open=True, hi_open=True)
+TIMEOUT = Range("timeout", 0.0, 86400.0, "s", lo_open=True)
+RUNS = Range("runs", 2, 100_000, "1")
+JOBS = Range("jobs", 1, 1024, "1")
+SEED = Range("seed", 0, 2**63 - 1, "1")
+
+RANGES = (ALPHA, PHASE, SPIN, THRUST_SCALE, NOISE, RATE, DURATION, OFFSET, RING, NOISE_RHO,
+          TIMEOUT, RUNS, JOBS, SEED)  # fmt: skip
+
+# The work a command may do.
+MAX_SAMPLES = 2_000_000  # samples of one track (simulated, estimated or planned)
+MAX_GRID_SAMPLES = 20_000_000  # design: samples summed over its settings (a bound each)
+MAX_BUDGET_SAMPLES = 2_000_000  # design: samples summed over the spins of its budget
+MAX_STUDY_SAMPLES = 20_000_000  # study: samples summed over every track it estimates
+MAX_VALUES = 1000  # values of one list option (design --spin 0:50:0.05 is 1001)
+
+WORK = {
+    "MAX_SAMPLES": (MAX_SAMPLES, "samples of one track: simulate, fit, filter, batch, design, "
+                    "study"),
+    "MAX_GRID_SAMPLES": (MAX_GRID_SAMPLES, "design: samples summed over its settings (spins x "
+                         "rates x durations x alphas)"),
+    "MAX_BUDGET_SAMPLES": (MAX_BUDGET_SAMPLES, "design: samples summed over the spins at which "
+                           "the error budget is drawn"),
+    "MAX_STUDY_SAMPLES": (MAX_STUDY_SAMPLES, "study: samples summed over every track estimated "
+                          "(runs x spins x estimators x samples)"),
+    "MAX_VALUES": (MAX_VALUES, "values in one list option (A,B,C or LO:HI:STEP)"),
+}  # fmt: skip
+
+
+_DECIMAL = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
+_WHOLE = re.compile(r"\+?[0-9]+")
+MAX_NUMBER_TEXT = 100  # characters of a number written as text
+
+
+def decimal(text: str) -> float | None:
+    """A number written as a plain decimal (``-1.5``, ``2e-3``; not ``1_0``, ``nan``,
+    ``inf``, ``0x10`` or digits of other scripts), spaces around it allowed, as a
+    float; None if the text is not one, or too large to be finite."""
+    s = text.strip()
+    if len(s) > MAX_NUMBER_TEXT or not _DECIMAL.fullmatch(s):
+        return None
+    number = float(s)
+    return number if math.isfinite(number) else None
+
+
+def whole_text(text: str) -> int | None:
+    """A whole number written in decimal digits (``12``, ``+12``), as an int; None if
+    the text is not one."""
+    s = text.strip()
+    if len(s) > MAX_NUMBER_TEXT or not _WHOLE.fullmatch(s):
+        return None
+    return int(s)
+
+
+def real(value: object, source: str, where: str) -> float:
+    """A finite real number (an int, a float, a numpy scalar; not a bool or a string)
+    as a float, or an :class:`InputError`."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise InputError(source, where, f"expected a number, got {_shown(value)}")
+    try:
+        number = float(value)
+    except (OverflowError, ValueError):
+        raise InputError(source, where, f"{_shown(value)} is not a finite number") from None
+    if not math.isfinite(number):
+        raise InputError(source, where, f"{number} is not a finite number")
+    return number
+
+
+def whole(value: object, source: str, where: str, limits: Range) -> int:
+    """A whole number (an int or a numpy integer; not a bool, a float or a string) in
+    ``limits``, or an :class:`InputError`."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise InputError(source, where, f"expected a whole number, got {_shown(value)}")
+    number = int(value)
+    if not limits.holds(number):
+        raise InputError(
+            source, where, f"{number} is outside the {limits.what} range: {limits.text()}"
+        )
+    return number
+
+
+def flag(value: object, source: str, where: str) -> bool:
+    """``True`` or ``False`` (a numpy bool too), or an :class:`InputError`."""
+    if not isinstance(value, bool) and type(value).__name__ != "bool_":
+        raise InputError(source, where, f"expected True or False, got {_shown(value)}")
+    return bool(value)
+
+
+def choice(value: object, choices: tuple[str, ...], source: str, where: str) -> str:
+    """One of ``choices``, or an :class:`InputError` listing them."""
+    if not isinstance(value, str) or value not in choices:
+        raise InputError(
+            source, where, f"expected one of {', '.join(choices)}, got {_shown(value)}"
+        )
+    return value
+
+
+def names(value: object, source: str, where: str) -> list[str]:
+    """Parameter names: one name (a string) or a list or tuple of them."""
+    items = [value] if isinstance(value, str) else value
+    if not isinstance(items, list | tuple) or not all(isinstance(n, str) for n in items):
+        raise InputError(source, where, f"expected parameter names, got {_shown(value)}")
+    return list(items)
+
+
+def fixed_values(value: object, source: str, where: str) -> dict[str, float]:
+    """``{name: value}`` with names as strings and values finite numbers (their
+    ranges are the parameters', :func:`malinv.parameters.check_value`)."""
+    if value is None:
+        return {}
+    if not isinstance(value, Mapping):
+        raise InputError(source, where, f"expected a dict of name: value, got {_shown(value)}")
+    out = {}
+    for name, number in value.items():
+        if not isinstance(name, str):
+            raise InputError(source, where, f"expected parameter names, got {_shown(name)}")
+        out[name] = real(number, source, f"{where} {name}")
+    return out
+
+
+def pair(value: object, source: str, where: str) -> tuple[float, float]:
+    """Two finite numbers (a tuple, list or array of two)."""
+    try:
+        items = list(value)  # type: ignore[call-overload]
+    except TypeError:
+        items = None
+    if isinstance(value, str) or items is None or len(items) != 2:
+        raise InputError(source, where, f"expected two numbers, got {_shown(value)}")
+    lo, hi = (real(v, source, where) for v in items)
+    return lo, hi
+
+
+def values(value: object, source: str, where: str, limits: Range) -> list[float]:
+    """One number or a sequence of at most :data:`MAX_VALUES` numbers, each in
+    ``limits``."""
+    if isinstance(value, str | bytes | Mapping):
+        raise InputError(source, where, f"expected a number or numbers, got {_shown(value)}")
+    if isinstance(value, numbers.Real):
+        items = [value]
+    else:
+        try:
+            items = list(value)  # type: ignore[call-overload]
+        except TypeError:
+            raise InputError(
+                source, where, f"expected a number or numbers, got {_shown(value)}"
+            ) from None
+    if not items:
+        raise InputError(source, where, "needs one or more numbers")
+    if len(items) > MAX_VALUES:
+        raise InputError(source, where, f"{len(items)} values: at most {MAX_VALUES}")
+    return [limits.check(v, source, where) for v in items]
+
+
+def ignition(value: object, t0_s: float, t_end_s: float, source: str, where: str) -> float:
+    """An ignition time (s) on a track's clock: from ``IGNITION_MARGIN_S`` before its
+    first sample ``t0_s`` to its last ``t_end_s`` (the fit's bounds)."""
+    number = real(value, source, where)
+    lo = t0_s - IGNITION_MARGIN_S
+    if not lo <= number <= t_end_s:
+        raise InputError(
+            source, where, f"{number:.6g} s is outside the track: the ignition may come "
+            f"{IGNITION_MARGIN_S:g} s before its first sample to its last ({lo:.6g} to "
+            f"{t_end_s:.6g} s)",
+        )  # fmt: skip
+    return number
+
+
+def samples(count: int, source: str, where: str, limit: int = MAX_SAMPLES, what: str = "") -> int:
+    """``count`` samples, or an :class:`InputError` when they are more than ``limit``."""
+    if count > limit:
+        text = what or "a track"
+        raise InputError(source, where, f"{count} samples: more than {limit} in {text}")
+    return count
+
+
+def _shown(value: object) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+class _Quiet:
+    """A progress bar that shows nothing."""
+
+    def update(self, n: int = 1) -> None:
+        """Count ``n`` more steps (nothing shown)."""
+
+    def close(self) -> None:
+        """End the bar (nothing shown)."""
+
+
+def progress_bar(total: int, what: str, show: bool | None):
+    """A progress bar on stderr over ``total`` steps of ``what`` (tqdm: it shows the
+    rate and the time left) when ``show``; else one that shows nothing. Either has
+    ``update(n=1)`` and ``close()``."""
+    if show is not None and not isinstance(show, bool):
+        raise InputError(what, "progress", f"expected None, True or False, got {_shown(show)}")
+    if not show:
+        return _Quiet()
+    import sys
+
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=what, file=sys.stderr, dynamic_ncols=True, leave=False)
