@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .. import units
+from .. import limits, units
 from ..errors import InputError, finite
 from ..parameters import TWO_PI, is_length, unit_of
 from . import _abi, _compiled, integrator, model
@@ -306,8 +306,7 @@ class SimulationResult:
         x, y = self.x.copy(), self.y.copy()
         rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
         if noise:
-            if not (math.isfinite(noise) and noise > 0):
-                raise InputError("simulate", "noise", f"must be a positive number, got {noise!r}")
+            limits.NOISE.check(noise, "simulate", "noise", factor, length_unit)
             shake = rng.normal(0.0, noise * factor, size=(2, len(self.t)))
             x, y = x + shake[0], y + shake[1]
         channels = {}
@@ -436,9 +435,13 @@ def simulate(
     }  # fmt: skip
     values = {name: finite("simulate", name, v) for name, v in named.items()}
     t0 = finite("simulate", "t0", t0)
-    t_s = t0 + default_times() if t is None else np.asarray(t, float)
+    try:
+        t_s = t0 + default_times() if t is None else np.asarray(t, float)
+    except (TypeError, ValueError):
+        raise InputError("simulate", "t", "expected an array of sample times") from None
     if t_s.ndim != 1 or t_s.size == 0 or np.any(np.diff(t_s) <= 0) or not np.all(np.isfinite(t_s)):
         raise InputError("simulate", "t", "sample times must be finite and strictly increasing")
+    _check_run(values, t_s, inertia_rate_terms, control)
     p = params_of(values)
     unbalance = p[4:8]
     z0, rotating = setup.start_of(np.array([values["spin"]]), unbalance[None])
@@ -461,6 +464,26 @@ def simulate(
         start=start,
         t0=t0,
     )
+
+
+def _check_run(values: dict[str, float], t_s: np.ndarray, inertia_rate_terms, control) -> None:
+    """A run's arguments in their ranges (:mod:`malinv.limits`): a motion the model is
+    made for, sampled at most ``MAX_SAMPLES`` times over at most the longest duration,
+    so that its work is bounded before it starts."""
+    limits.SIGNED_ALPHA.check(values["alpha"], "simulate", "alpha")
+    limits.PHASE.check(values["phase"], "simulate", "phase")
+    limits.SPIN.check(values["spin"], "simulate", "spin")
+    limits.THRUST_SCALE.check(values["thrust_scale"], "simulate", "thrust_scale")
+    limits.samples(len(t_s), "simulate", "t")
+    span = float(t_s[-1] - t_s[0])
+    if span > limits.DURATION.hi:
+        raise InputError("simulate", "t", f"the samples span {span:.6g} s: more than "
+                         f"{limits.DURATION.hi:g} s")  # fmt: skip
+    limits.ignition(values["ignition_time"], float(t_s[0]), float(t_s[-1]), "simulate",
+                    "ignition_time")  # fmt: skip
+    limits.flag(inertia_rate_terms, "simulate", "inertia_rate_terms")
+    if control is not None and not isinstance(control, StepControl):
+        raise InputError("simulate", "control", f"expected a StepControl, got {control!r:.40}")
 
 
 def _turn(

@@ -376,6 +376,8 @@ def make_curves(
         raise InputError(
             "make_curves", "figures", f"no report figure {unknown[0]} (the curves are Figs. 6-28)"
         )
+    if not str(out_dir).strip():
+        raise InputError("make_curves", "out_dir", "the path is empty")
     out = Path(out_dir)
     try:
         out.mkdir(parents=True, exist_ok=True)

@@ -44,6 +44,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .. import limits
 from ..errors import finite
 
 DT_S = 1e-4  # T, the integration step
@@ -131,10 +132,10 @@ def listing_steps(
     ListingStep
         The state after each of the ``ROWS * STEPS_PER_ROW`` = 10000 steps.
     """
-    a = finite("listing", "alpha", alpha)
+    a = limits.ALPHA.check(alpha, "listing", "alpha")
     c2 = finite("listing", "m1_segment2_coefficient", m1_segment2_coefficient)
     a1 = a2 = a3 = a4 = a5 = a6 = a7 = a9 = 0.0
-    a8 = 2.0 * math.pi * finite("listing", "spin", spin)
+    a8 = 2.0 * math.pi * limits.SPIN.check(spin, "listing", "spin")
     # Zeroed by the listing and never set again: I2, I4 (inertia rates), M2, M3.
     i1 = i2 = i3 = i4 = 0.0
     m2 = m3 = m4 = 0.0
