@@ -42,6 +42,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .. import limits
 from .._threads import one_thread
 from ..dynamics.integrator import StepControl
 from ..dynamics.missile import Missile
@@ -52,7 +53,7 @@ from ..io.track import Track, read_track
 from ..parameters import TWO_PI
 from ..presentation.reports import filter_report
 from . import logs, ukf
-from .pipeline import Outcome, Prepared, finish, prepare
+from .pipeline import Outcome, Prepared, check_control, finish, prepare
 from .result import FitResult
 from .search import STAGES
 from .uncertainty import analyse
@@ -72,6 +73,7 @@ RATE_PRIOR_RAD_S = 1e-8
 FIXED_PRIOR = 1e-9  # relative sd of a fixed parameter's state
 SPIN_STATE_SLACK = 1e-7  # omega_z(0) about 2 pi spin, relative to the spin's sd
 N_STARTS = 3
+MAX_STARTS = limits.Range("starts", 1, 20, "1")
 NOISE_ITERATIONS = 3  # second passes at most, until the noise they assume is the one left
 NOISE_TOLERANCE = 0.02
 MAX_REPEATS = 3  # first passes re-run from their own end while inconsistent
@@ -216,6 +218,41 @@ def nis_band(n_updates: int, dim: int = 2, level: float = 0.95) -> tuple[float, 
     c = 2.0 / (9.0 * k)
     lo, hi = (k * (1 - c + s * z * math.sqrt(c)) ** 3 / n_updates for s in (-1.0, 1.0))
     return lo, hi
+
+
+def _checked(options: object) -> FilterOptions:
+    """The filter's options (default: :class:`FilterOptions`), every field checked."""
+    if options is None:
+        return FilterOptions()
+    src = "filter"
+    if not isinstance(options, FilterOptions):
+        raise InputError(src, "options", f"expected FilterOptions, got {options!r:.40}")
+    if options.passes not in (1, 2) or isinstance(options.passes, bool):
+        raise InputError(src, "options.passes", f"expected 1 or 2, got {options.passes!r:.40}")
+    limits.whole(options.starts, src, "options.starts", MAX_STARTS)
+    limits.Range("recentring", 0.0, 100.0, "sd", lo_open=True).check(
+        options.recentre, src, "options.recentre"
+    )
+    limits.choice(options.implementation, ("compiled", "filterpy"), src,
+                  "options.implementation")  # fmt: skip
+    tuning = options.tuning
+    if not isinstance(tuning, ukf.Tuning):
+        raise InputError(src, "options.tuning", f"expected a Tuning, got {tuning!r:.40}")
+    limits.Range("sigma-point spread", 0.0, 1.0, "1", lo_open=True).check(
+        tuning.alpha, src, "options.tuning.alpha"
+    )
+    limits.Range("sigma-point weight", 0.0, 10.0, "1").check(tuning.beta, src,
+                                                             "options.tuning.beta")  # fmt: skip
+    if tuning.kappa is not None:
+        limits.Range("sigma-point kappa", -100.0, 100.0, "1").check(
+            tuning.kappa, src, "options.tuning.kappa"
+        )
+    limits.Range("process-noise floor", 0.0, 1.0, "1").check(tuning.floor, src,
+                                                             "options.tuning.floor")  # fmt: skip
+    check_control(options.control, src, "options.control")
+    if options.control is None:
+        raise InputError(src, "options.control", "expected a StepControl, got None")
+    return options
 
 
 def _check_free(problem) -> None:
@@ -420,12 +457,7 @@ def filter(
         or the model diverged).
     """
     started = time.perf_counter()
-    opts = options or FilterOptions()
-    if opts.passes not in (1, 2):
-        raise InputError("filter", "passes", f"expected 1 or 2, got {opts.passes!r}")
-    if opts.implementation not in ("compiled", "filterpy"):
-        got = opts.implementation
-        raise InputError("filter", "implementation", f"expected compiled or filterpy, got {got!r}")
+    opts = _checked(options)
     prep = prepare(
         log, missile, free, fixed, "consistent", False, noise, spin_range, thrust, opts.control,
         columns, length_unit, time_unit,

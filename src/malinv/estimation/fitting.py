@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .. import limits
 from .._threads import one_thread
 from ..dynamics.integrator import StepControl
 from ..dynamics.missile import Missile, load_missile
@@ -36,7 +37,7 @@ from ..io.columns import ColumnMap
 from ..io.track import Track
 from ..parameters import MAX_SPIN_REV_S, canonical
 from . import lsq
-from .pipeline import Outcome, finish, prepare
+from .pipeline import Outcome, check_span, check_track, finish, prepare
 from .problem import TrackProblem, resolve_parameters
 from .result import FitResult
 from .uncertainty import analyse, noise_from_differences
@@ -85,9 +86,15 @@ def local_fit(
     Returns the solver's :class:`~malinv.estimation.lsq.Solution` (its ``cost`` is half the sum
     of squared residuals in m^2).
     """
+    track = check_track(track)
+    check_span(track)
     m = load_missile(missile)
-    free_names, values = resolve_parameters(track, free, fixed, m.unbalance)
-    values.update({k: float(v) for k, v in start.items() if k in free_names})
+    free_names, values = resolve_parameters(
+        track, limits.names(free, "local_fit", "free"),
+        limits.fixed_values(fixed, "local_fit", "fixed"), m.unbalance,
+    )  # fmt: skip
+    start = limits.fixed_values(start, "local_fit", "start")
+    values.update({k: v for k, v in start.items() if k in free_names})
     setup = Setup(m, units, inertia_rate_terms)
     problem = TrackProblem(setup, track.t, track.x, track.y, free_names, values, control)
     sigma = noise_from_differences(np.stack([track.x, track.y], axis=1))
@@ -178,9 +185,12 @@ def fit(
         If no start gives a finite fit.
     """
     started = time.perf_counter()
+    if options is not None and not isinstance(options, FitOptions):
+        raise InputError("fit", "options", f"expected FitOptions, got {options!r:.40}")
     opts = options or FitOptions()
-    if loss not in LOSSES:
-        raise InputError("fit", "loss", f"expected one of {', '.join(LOSSES)}, got {loss!r}")
+    limits.flag(opts.hac, "fit", "options.hac")
+    limits.flag(opts.exhaustive, "fit", "options.exhaustive")
+    limits.choice(loss, LOSSES, "fit", "loss")
     prep = prepare(
         track, missile, free, fixed, units, inertia_rate_terms, noise, spin_range, thrust,
         opts.control, columns, length_unit, time_unit,

@@ -19,11 +19,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .. import limits
 from ..dynamics.integrator import StepControl
 from ..dynamics.missile import Missile, load_missile
-from ..dynamics.simulation import Setup
+from ..dynamics.simulation import UNIT_SYSTEMS, Setup
 from ..errors import ComputationError, InputError
 from ..io.columns import ColumnMap
+from ..io.samples import MAX_LENGTH_M
 from ..io.track import Track, as_track
 from ..parameters import MAX_ALPHA_RAD, THRUST_ONLY
 from . import detection as det
@@ -98,8 +100,18 @@ def prepare(
     """Read and check a track or log (a Track, a path, ``-``, a DataFrame: see
     :func:`malinv.io.track.as_track`), resolve its missile, thrust, ignition, spin range
     and parameters, and set up the residuals and the search (arguments as for
-    :func:`malinv.fit`)."""
-    tr = as_track(track, columns=columns, length_unit=length_unit, time_unit=time_unit)
+    :func:`malinv.fit`, checked here for both estimators)."""
+    free = limits.names(free, "fit", "free")
+    fixed = limits.fixed_values(fixed, "fit", "fixed")
+    if spin_range is not None:
+        spin_range = limits.pair(spin_range, "fit", "spin_range")
+    limits.choice(thrust, logs.THRUST_MODES, "fit", "thrust")
+    limits.choice(units, UNIT_SYSTEMS, "fit", "units")
+    limits.flag(inertia_rate_terms, "fit", "inertia_rate_terms")
+    check_control(control, "fit", "control")
+    tr = check_track(as_track(track, columns=columns, length_unit=length_unit, time_unit=time_unit))
+    if noise is not None:
+        noise = limits.NOISE.check(noise, "fit", "noise", tr.length_factor, tr.length_unit)
     tr, notes = _without_outliers(tr)
     m = load_missile(logs.log_missile(tr, missile))
     free_names, values = resolve_parameters(tr, free, fixed, m.unbalance)
@@ -124,9 +136,7 @@ def prepare(
         m = curve.missile(m)
         values["ignition_time"] = curve.onset
     logs.check_channels(tr, nominal, values["ignition_time"])
-    if noise is not None and not (math.isfinite(float(noise)) and float(noise) > 0):
-        raise InputError("fit", "noise", f"must be a positive number, got {noise!r}")
-    stated_noise = None if noise is None else float(noise) * tr.length_factor
+    stated_noise = None if noise is None else noise * tr.length_factor
     spins = check_spin_range(spin_range)
     doubts = tuple(d for d in [logs.spin_mixup(tr)] if d)
     if spin_range is None and not doubts:
@@ -134,6 +144,7 @@ def prepare(
     if "spin" not in free_names and not spins[0] <= values["spin"] <= spins[1]:
         spins = (min(spins[0], values["spin"]), max(spins[1], values["spin"]))
     check_clock(tr, m, values["ignition_time"], "ignition_time" in free_names)
+    check_span(tr)
     setup = Setup(m, units, inertia_rate_terms)
     problem = TrackProblem(setup, tr.t, tr.x, tr.y, free_names, values, control)
 
@@ -144,6 +155,48 @@ def prepare(
         tr, m, nominal, curve, problem, s, f_scale, stated_noise, units, sigma_d, thrust, doubts,
         notes,
     )  # fmt: skip
+
+
+def check_track(track: Track) -> Track:
+    """A :class:`Track` within an estimator's work, or an :class:`InputError` saying
+    why not. The Track checked its arrays when it was made (one length, finite, ``t``
+    strictly increasing, a known unit); here: at most ``MAX_SAMPLES`` samples
+    (:mod:`malinv.limits`) and positions within the reader's range. Its span is
+    :func:`check_span`'s (after the clock's own checks, whose hints are better)."""
+    if not isinstance(track, Track):
+        raise InputError("fit", "track", f"expected a Track, got {type(track).__name__}")
+    src = track.source
+    limits.samples(len(track.t), src, None)
+    for name in ("x", "y"):
+        v = getattr(track, name)
+        bad = np.flatnonzero(np.abs(v) > MAX_LENGTH_M)
+        if bad.size:
+            raise InputError(src, f"{name}[{bad[0]}]", f"{v[bad[0]]:g} m is out of range "
+                             f"(at most {MAX_LENGTH_M:g} m from the pivot)")  # fmt: skip
+    return track
+
+
+def check_span(track: Track) -> None:
+    """An :class:`InputError` when ``track`` spans more than the longest duration
+    (:data:`malinv.limits.DURATION`): the integration's work grows with it."""
+    span = float(track.t[-1] - track.t[0])
+    if span > limits.DURATION.hi:
+        raise InputError(track.source, "t", f"the track spans {span:.6g} s: more than "
+                         f"{limits.DURATION.hi:g} s (cut it to the firing)")  # fmt: skip
+
+
+def check_control(control: object, source: str, where: str) -> None:
+    """None, or a :class:`StepControl` of positive finite sizes."""
+    if control is None:
+        return
+    if not isinstance(control, StepControl):
+        raise InputError(source, where, f"expected a StepControl, got {control!r:.40}")
+    for name in ("h_max_s", "max_turn_rad"):
+        value = limits.real(getattr(control, name), source, f"{where}.{name}")
+        if not value > 0:
+            raise InputError(source, f"{where}.{name}", f"must be positive, got {value:g}")
+    limits.whole(control.max_steps, source, f"{where}.max_steps",
+                 limits.Range("substeps", 1, 10**12, "1"))  # fmt: skip
 
 
 @dataclass(frozen=True)
