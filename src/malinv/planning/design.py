@@ -22,16 +22,19 @@ The budget's terms and their default sizes are in :data:`BUDGET`.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
+from .. import limits
 from .._threads import one_thread
 from ..dynamics.missile import Missile, Table, load_missile
-from ..dynamics.simulation import default_times, simulate
+from ..dynamics.simulation import UNIT_SYSTEMS, default_times, simulate
 from ..errors import InputError
-from ..io.track import Track
+from ..io.track import MIN_SAMPLES, Track
+from ..limits import Range, decimal
 from ..parameters import DEFAULT_FREE, DEFAULT_VALUES, expand_names
 from ..units import INCH_M
 
@@ -39,7 +42,8 @@ from ..units import INCH_M
 @dataclass(frozen=True)
 class Term:
     """A budget term: what it perturbs, its default size and the size's unit, what a
-    test limited by it is called, and what to do about it."""
+    test limited by it is called, what to do about it, and the largest size it takes
+    (in its unit)."""
 
     name: str
     size: float
@@ -47,37 +51,40 @@ class Term:
     what: str
     advice: str
     limited: str = ""
+    most: float = 1.0
 
 
 BUDGET = (
     Term("thrust_level", 0.01, "fraction", "the thrust curve x (1 + size)",
-         "log the load cell (malinv's measured thrust)", "thrust"),
+         "log the load cell (malinv's measured thrust)", "thrust", 0.5),
     Term("thrust_timing", 0.001, "s", "the thrust curve later by size (the mass tables not)",
-         "measure the thrust curve's timing (a load cell)", "thrust-timing"),
+         "measure the thrust curve's timing (a load cell)", "thrust-timing", 0.1),
     Term("ignition_time", 0.001, "s", "the ignition later by size",
-         "log the trigger, or fit the ignition time (--free ignition_time)", "ignition-time"),
+         "log the trigger, or fit the ignition time (--free ignition_time)", "ignition-time",
+         0.1),
     Term("transverse_inertia", 0.01, "fraction", "the transverse inertia x (1 + size)",
-         "measure the transverse inertia", "inertia"),
+         "measure the transverse inertia", "inertia", 0.5),
     Term("roll_inertia", 0.01, "fraction", "the roll inertia x (1 + size)",
-         "measure the roll inertia", "roll-inertia"),
+         "measure the roll inertia", "roll-inertia", 0.5),
     Term("static_moment", 0.01, "fraction", "the static moment (weight x CG) x (1 + size)",
-         "weigh the missile and locate its CG", "static-moment"),
+         "weigh the missile and locate its CG", "static-moment", 0.5),
     Term("thrust_arm", 0.1, "in", "the thrust arm longer by size",
-         "measure the nozzle's distance from the pivot", "geometry"),
+         "measure the nozzle's distance from the pivot", "geometry", 10.0),
     Term("nozzle_distance", 0.1, "in", "the tracked point farther from the pivot by size",
-         "measure where the camera's target sits", "geometry"),
+         "measure where the camera's target sits", "geometry", 10.0),
     Term("pivot_damping", math.nan, "N m s",
          "transverse pivot damping added (default: the missile file's level)",
-         "measure the pivot's damping, or free it", "damping"),
+         "measure the pivot's damping, or free it", "damping", 1000.0),
     Term("pivot_friction", math.nan, "N m",
          "pivot friction torque added (default: the missile file's level)",
-         "measure the pivot's friction", "friction"),
+         "measure the pivot's friction", "friction", 1000.0),
     Term("cg_offset", 0.01, "in", "the CG off the axis by size (static unbalance, along x')",
-         "balance the missile", "balance"),
+         "balance the missile", "balance", 1.0),
     Term("camera_scale", 0.005, "fraction", "the camera's scale x (1 + size)",
-         "calibrate the camera's scale", "camera-scale"),
+         "calibrate the camera's scale", "camera-scale", 0.5),
     Term("camera_rotation", 1.0, "deg", "the camera turned by size about the vertical",
-         "align the camera (or free the phase's zero by a reference mark)", "camera-alignment"),
+         "align the camera (or free the phase's zero by a reference mark)", "camera-alignment",
+         90.0),
 )  # fmt: skip
 TERMS = {t.name: t for t in BUDGET}
 CAMERA = "camera noise"
@@ -85,20 +92,42 @@ CAMERA = "camera noise"
 
 def parse_sizes(text: str, source: str = "command line", where: str = "--budget") -> dict:
     """``NAME=SIZE,...`` overrides of the budget's sizes (in each term's unit)."""
-    sizes = {}
+    sizes: dict[str, float] = {}
     for item in (p.strip() for p in text.split(",") if p.strip()):
         name, sep, value = item.partition("=")
         if not sep or name.strip() not in TERMS:
             known = ", ".join(TERMS)
             raise InputError(source, where, f"expected NAME=SIZE with NAME one of {known}")
-        try:
-            number = float(value)
-        except ValueError:
-            raise InputError(source, where, f"{name.strip()}: {value!r} is not a number") from None
-        if not math.isfinite(number) or number < 0:
-            raise InputError(source, where, f"{name.strip()}: the size must be >= 0")
-        sizes[name.strip()] = number
+        name = name.strip()
+        number = decimal(value)
+        if number is None:
+            raise InputError(source, where, f"{name}: {value[:40]!r} is not a number")
+        if name in sizes:
+            raise InputError(source, where, f"{name} is given twice")
+        sizes[name] = check_size(name, number, source, where)
     return sizes
+
+
+def check_size(name: str, size: object, source: str, where: str) -> float:
+    """A budget term's size: a number from 0 to the term's largest, in its unit."""
+    term = TERMS[name]
+    limits = Range(f"{name} size", 0.0, term.most, term.unit)
+    return limits.check(size, source, f"{where} {name}")
+
+
+def check_sizes(sizes: object, source: str, where: str) -> dict[str, float]:
+    """``{term: size}`` checked: known terms, each size in its range."""
+    if sizes is None:
+        return {}
+    if not isinstance(sizes, Mapping):
+        raise InputError(source, where, f"expected a dict of term: size, got {sizes!r:.40}")
+    out = {}
+    for name, size in sizes.items():
+        if not isinstance(name, str) or name not in TERMS:
+            raise InputError(source, where, f"unknown term {name!r:.40} "
+                             f"(terms: {', '.join(TERMS)})")  # fmt: skip
+        out[name] = check_size(name, size, source, where)
+    return out
 
 
 def _size(term: Term, missile: Missile, sizes: dict[str, float]) -> float:
@@ -325,13 +354,6 @@ class DesignResult:
         return save_figure(design_figure(self), path)
 
 
-def _values(spec, name: str) -> list[float]:
-    values = [float(v) for v in np.atleast_1d(spec)]
-    if not values or not all(math.isfinite(v) for v in values):
-        raise InputError("design", name, "needs one or more finite numbers")
-    return values
-
-
 @one_thread
 def design(
     missile: Missile | str = "report-typical",
@@ -346,6 +368,7 @@ def design(
     sizes: dict[str, float] | None = None,
     units: str = "consistent",
     budget_spins=None,
+    progress: bool | None = None,
 ) -> DesignResult:
     """Plan a test: precision, error budget, verdict and excursion (module docstring).
 
@@ -374,38 +397,54 @@ def design(
     budget_spins
         The spins at which to draw up the error budget and the verdict (default: every
         spin of ``spins``).
+    progress
+        True: a progress bar on stderr (settings bounded, budget terms drawn).
+
+    Raises
+    ------
+    InputError
+        A value outside its range (:mod:`malinv.limits`), or more work than
+        ``MAX_GRID_SAMPLES`` (the bounds over the settings) or ``MAX_BUDGET_SAMPLES``
+        (the budgets) allow.
     """
-    m = load_missile(missile)
-    spins = _values(spins, "spin")
-    rates = _values(rates_hz, "rate")
-    durations = _values(durations_s, "duration")
-    alphas = _values(alphas, "alpha")
-    if not (math.isfinite(noise_in) and noise_in > 0):
-        raise InputError("design", "noise", f"must be a positive number, got {noise_in!r}")
-    for name, vals, lo, hi in (
-        ("rate", rates, 1.0, 1e6),
-        ("duration", durations, 0.05, 100.0),
-        ("spin", spins, -50.0, 50.0),
-        ("alpha", alphas, 0.0, 0.2),
-    ):
-        for v in vals:
-            if not lo <= v <= hi:
-                raise InputError("design", name, f"{v:g} is outside {lo:g} to {hi:g}")
-    if any(r * d > 2_000_000 for r in rates for d in durations):
-        raise InputError("design", "rate", "more than 2e6 samples a track: too many to plan")
-    extra = expand_names(list(free), "design", "free")
-    names = expand_names(list(DEFAULT_FREE) + extra, "design", "free")
-    sizes = dict(sizes or {})
-    for key in sizes:
-        if key not in TERMS:
-            raise InputError("design", "budget", f"unknown term {key!r}")
-    at = spins if budget_spins is None else _values(budget_spins, "budget spins")
+    src = "design"
+    spins = limits.values(spins, src, "spins", limits.SPIN)
+    rates = limits.values(rates_hz, src, "rates_hz", limits.RATE)
+    durations = limits.values(durations_s, src, "durations_s", limits.DURATION)
+    alphas = limits.values(alphas, src, "alphas", limits.ALPHA)
+    noise_in = limits.NOISE.check(noise_in, src, "noise_in", INCH_M, "in")
+    phase = limits.PHASE.check(phase, src, "phase")
+    if ring_radius_in is not None:
+        ring_radius_in = limits.RING.check(ring_radius_in, src, "ring_radius_in", INCH_M, "in")
+    units = limits.choice(units, UNIT_SYSTEMS, src, "units")
+    extra = expand_names(limits.names(free, src, "free"), src, "free")
+    names = expand_names(list(DEFAULT_FREE) + extra, src, "free")
+    sizes = check_sizes(sizes, src, "sizes")
+    at = spins if budget_spins is None else limits.values(budget_spins, src, "budget_spins",
+                                                          limits.SPIN)  # fmt: skip
     missing = [v for v in at if v not in spins]
     if missing:
-        raise InputError("design", "budget spins", f"{missing[0]:g} is not one of the spins")
+        raise InputError(src, "budget_spins", f"{missing[0]:g} is not one of the spins")
+    counts = {(r, d): len(default_times(d, r)) for r in rates for d in durations}
+    for (rate, duration), count in counts.items():
+        where = f"{duration:g} s at {rate:g} Hz"
+        if count < MIN_SAMPLES:
+            raise InputError(src, "settings", f"{where} is {count} samples: a fit needs "
+                             f"{MIN_SAMPLES}")  # fmt: skip
+        limits.samples(count, src, "settings", what=f"the track of {where}")
+    grid = len(spins) * len(alphas) * sum(counts.values())
+    limits.samples(grid, src, "settings", limits.MAX_GRID_SAMPLES,
+                   f"the bounds of {len(spins) * len(alphas) * len(counts)} settings "
+                   "(plan fewer)")  # fmt: skip
+    budget = len(at) * counts[rates[0], durations[0]]
+    limits.samples(budget, src, "budget_spins", limits.MAX_BUDGET_SAMPLES,
+                   f"the budgets at {len(at)} spins (choose fewer: budget_spins, "
+                   "--budget-at)")  # fmt: skip
+    m = load_missile(missile)
     out = DesignResult(m.name, float(noise_in), tuple(names), ring_radius_in=ring_radius_in)
     from .bounds import cramer_rao
 
+    bar = limits.progress_bar(len(spins) + len(at) * len(BUDGET), "design", progress)
     for spin in spins:
         for rate in rates:
             for duration in durations:
@@ -417,6 +456,7 @@ def design(
                     )
         out.excursion[spin] = _excursion(m, spin, max(alphas), phase, rates[0], durations[0],
                                          ring_radius_in, units)  # fmt: skip
+        bar.update()
         if spin not in at:
             continue
         point = Setting(spin, rates[0], durations[0], alphas[0], phase)
@@ -430,6 +470,7 @@ def design(
             misfit_in = misfit / INCH_M
             shows = misfit_in > SHOWS * noise_in
             lines.append(BudgetLine(term.name, size, term.unit, bias, misfit_in, shows))
+            bar.update()
         out.budget[spin] = lines
         crb = next(
             p["crb"]
@@ -440,15 +481,13 @@ def design(
             and p["alpha"] == alphas[0]
         )
         out.verdict[spin] = _verdict(crb["alpha"], lines, point, noise_in)
-        out.excursion[spin] = _excursion(
-            m, spin, max(alphas), phase, rates[0], durations[0], ring_radius_in, units
-        )
         hit = out.excursion[spin].get("hits_ring_at_s")
         if hit is not None:
             out.verdict[spin]["text"] += (
                 f"; but at alpha {max(alphas) * 1e3:g} mrad the nozzle hits the "
                 f"{ring_radius_in:g} in ring at {hit:.3g} s"
             )
+    bar.close()
     return out
 
 

@@ -29,13 +29,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .. import limits
 from .._special import t_quantile
 from ..dynamics.missile import Missile, load_missile
+from ..dynamics.simulation import UNIT_SYSTEMS, default_times
 from ..errors import InputError
-from ..io.track import Track
+from ..io.track import MIN_SAMPLES, Track
 from ..parameters import DEFAULT_FREE, expand_names
 from ..units import INCH_M
-from .design import TERMS, Setting, true_track
+from .design import Setting, check_sizes, true_track
 
 SEED = 20261216
 FAR = 10.0  # an error beyond this many bounds is off the optimum, not noise
@@ -207,39 +209,52 @@ def study(
         to estimate them.
     noise_rho
         Lag-one correlation of the camera noise (stationary AR(1)); 0 is white.
+
+    Raises
+    ------
+    InputError
+        A value outside its range (:mod:`malinv.limits`), or more samples to estimate
+        than ``MAX_STUDY_SAMPLES``.
     """
     from ..batch import fit_many
     from .bounds import noise_covariances
 
+    src = "study"
+    estimator = limits.choice(estimator, ESTIMATORS, src, "estimator")
+    runs = limits.whole(runs, src, "runs", limits.RUNS)
+    seed = limits.whole(seed, src, "seed", limits.SEED)
+    spins = limits.values(spins, src, "spins", limits.SPIN)
+    alpha = limits.ALPHA.check(alpha, src, "alpha")
+    phase = limits.PHASE.check(phase, src, "phase")
+    rate_hz = limits.RATE.check(rate_hz, src, "rate_hz")
+    duration_s = limits.DURATION.check(duration_s, src, "duration_s")
+    noise_in = limits.NOISE.check(noise_in, src, "noise_in", INCH_M, "in")
+    noise_rho = limits.NOISE_RHO.check(noise_rho, src, "noise_rho")
+    units = limits.choice(units, UNIT_SYSTEMS, src, "units")
+    t = default_times(duration_s, rate_hz)
+    where = f"{duration_s:g} s at {rate_hz:g} Hz"
+    if len(t) < MIN_SAMPLES:
+        raise InputError(src, "rate_hz", f"{where} is {len(t)} samples: a fit needs "
+                         f"{MIN_SAMPLES}")  # fmt: skip
+    limits.samples(len(t), src, "rate_hz", what=f"the track of {where}")
+    ignition_time = limits.ignition(ignition_time, 0.0, float(t[-1]), src, "ignition_time")
+    offset_in = tuple(limits.OFFSET.check(v, src, "offset_in", INCH_M, "in")
+                      for v in limits.pair(offset_in, src, "offset_in"))  # fmt: skip
+    perturb = check_sizes(perturb, src, "perturb")
+    free = limits.names(free, src, "free")
+    names = expand_names(list(DEFAULT_FREE) + free, src, "free")
+    kinds = ("fit", "filter") if estimator == "both" else (estimator,)
+    total = runs * len(spins) * len(kinds) * len(t)
+    limits.samples(total, src, "runs", limits.MAX_STUDY_SAMPLES,
+                   f"the {runs * len(spins) * len(kinds)} tracks to estimate (fewer runs, "
+                   "spins or samples)")  # fmt: skip
     m = load_missile(missile)
-    if estimator not in ESTIMATORS:
-        raise InputError("study", "estimator", f"expected one of {', '.join(ESTIMATORS)}")
-    if not (isinstance(runs, int) and 2 <= runs <= 1_000_000):
-        raise InputError("study", "runs", f"expected a whole number from 2, got {runs!r}")
-    if not (math.isfinite(noise_in) and noise_in > 0):
-        raise InputError("study", "noise", f"must be a positive number, got {noise_in!r}")
-    if not 0 <= alpha <= 0.2:
-        raise InputError("study", "alpha", f"{alpha:g} is outside 0 to 0.2 rad")
-    if not -1.0 < noise_rho < 1.0:
-        raise InputError("study", "noise_rho", f"{noise_rho!r} is not in (-1, 1)")
-    if not math.isfinite(ignition_time):
-        raise InputError("study", "ignition_time", f"{ignition_time!r} is not a finite number")
-    offset_in = tuple(float(v) for v in offset_in)
-    if len(offset_in) != 2 or not all(math.isfinite(v) for v in offset_in):
-        raise InputError("study", "offset", f"expected two finite numbers (x, y), got {offset_in}")
-    perturb = dict(perturb or {})
-    for term in perturb:
-        if term not in TERMS:
-            raise InputError("study", "perturb", f"unknown term {term!r}")
-    names = expand_names(list(DEFAULT_FREE) + list(free), "study", "free")
-    spins = [float(s) for s in np.atleast_1d(spins)]
     result = StudyResult(m.name, {
         "spins": spins, "alpha": alpha, "phase": phase, "rate_hz": rate_hz,
         "duration_s": duration_s, "noise_in": noise_in, "runs": runs, "seed": seed,
         "estimator": estimator, "free": names, "perturb": perturb, "units": units,
         "ignition_time": ignition_time, "offset_in": list(offset_in), "noise_rho": noise_rho,
     })  # fmt: skip
-    kinds = ("fit", "filter") if estimator == "both" else (estimator,)
     offset_m = (offset_in[0] * INCH_M, offset_in[1] * INCH_M)
     for point, spin in enumerate(spins):
         setting = Setting(spin, rate_hz, duration_s, alpha, phase, ignition_time, offset_m)
