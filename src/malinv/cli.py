@@ -21,19 +21,70 @@ from pathlib import Path
 from typing import TextIO
 
 from .errors import ComputationError, InputError, MalinvWarning
+from .limits import (
+    ALPHA,
+    DURATION,
+    JOBS,
+    MAX_VALUES,
+    NOISE,
+    NOISE_RHO,
+    OFFSET,
+    PHASE,
+    RATE,
+    RING,
+    RUNS,
+    SEED,
+    SIGNED_ALPHA,
+    SPIN,
+    TIMEOUT,
+    Range,
+    decimal,
+    whole_text,
+)
+from .units import INCH_M
 
-# A negative number, in scientific notation too, is a value, not an option.
-_NEGATIVE = re.compile(r"^-(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?$")
-MAX_SAMPLES = 20_000_000
+# A value that begins like a negative number (-10:10, -6,-5, -1e1) is a value, not an
+# option: no malinv option looks like one.
+_NEGATIVE = re.compile(r"^-\.?[0-9]")
 PLOT_FORMATS = ("png", "pdf", "svg")
 
 
+class _Once(argparse.Action):
+    """An option that takes a value and may be given once: a second is refused."""
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        given = namespace.__dict__.setdefault("_given", set())
+        if self.dest in given:
+            parser.error(f"{option_string} is given twice (give it once)")
+        given.add(self.dest)
+        setattr(namespace, self.dest, values)
+
+
+class _Merged(argparse.Action):
+    """A ``NAME,...`` option that may be repeated: ``--fix spin=5 --fix thrust_scale=1``
+    is ``--fix spin=5,thrust_scale=1``."""
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        if not values.strip():
+            parser.error(f"{option_string}: the value is empty")
+        given = namespace.__dict__.setdefault("_given", set())
+        before = getattr(namespace, self.dest) if self.dest in given else ""
+        given.add(self.dest)
+        setattr(namespace, self.dest, f"{before},{values}" if before else values)
+
+
 class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors, exit status 2, and negative numbers as values."""
+    """argparse with one-line errors, exit status 2, negative numbers as values, and
+    every option that takes a value given at most once (unless it merges)."""
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
         self._negative_number_matcher = _NEGATIVE
+
+    def add_argument(self, *args, **kwargs):
+        if args and args[0].startswith("-") and kwargs.get("action", "store") == "store":
+            kwargs["action"] = _Once
+        return super().add_argument(*args, **kwargs)
 
     def error(self, message: str) -> None:  # type: ignore[override]
         raise InputError("command line", self.prog, message)
@@ -71,53 +122,133 @@ def plot_format(path: str) -> str:
     return ext
 
 
-def _finite(text: str) -> float:
+def _not_a_number(text: str) -> str:
+    return f"{text[:40]!r} is not a number (write a plain decimal: 5, -0.5, 2e-3)"
+
+
+def _number(limits: Range | None = None, factor: float = 1.0, unit: str | None = None,
+            positive: bool = False):  # fmt: skip
+    """An option type: a plain decimal, finite, in ``limits`` (the option's unit is
+    ``factor`` of the range's, named ``unit``) or, with ``positive``, above 0."""
+
+    def parse(text: str) -> float:
+        value = decimal(text)
+        if value is None:
+            raise argparse.ArgumentTypeError(_not_a_number(text))
+        if positive and not value > 0:
+            raise argparse.ArgumentTypeError(f"{text} must be positive")
+        if limits is not None and not limits.holds(value * factor):
+            raise argparse.ArgumentTypeError(
+                f"{text} is outside the {limits.what} range: {limits.text(factor, unit)}"
+            )
+        return value
+
+    return parse
+
+
+def _whole(limits: Range):
+    """An option type: a whole number in ``limits``."""
+
+    def parse(text: str) -> int:
+        value = whole_text(text)
+        if value is None:
+            raise argparse.ArgumentTypeError(f"{text[:40]!r} is not a whole number")
+        if not limits.holds(value):
+            raise argparse.ArgumentTypeError(
+                f"{value} is outside the {limits.what} range: {limits.text()}"
+            )
+        return value
+
+    return parse
+
+
+def _pair(limits: Range, factor: float, unit: str):
+    """An option type: ``X,Y``, two plain decimals in ``limits``."""
+    number = _number(limits, factor, unit)
+
+    def parse(text: str) -> tuple[float, float]:
+        parts = text.split(",")
+        if len(parts) != 2:
+            raise argparse.ArgumentTypeError(f"expected X,Y, got {text[:40]!r}")
+        x, y = (number(part) for part in parts)
+        return x, y
+
+    return parse
+
+
+def _values(limits: Range, factor: float = 1.0, unit: str | None = None):
+    """An option type: ``V``, ``A,B,C`` or ``LO:HI:STEP`` (inclusive), at most
+    ``MAX_VALUES`` numbers, each in ``limits``."""
+
+    def parse(text: str) -> list[float]:
+        try:
+            return parse_values(text, limits, factor, unit)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    return parse
+
+
+def parse_values(
+    text: str, limits: Range, factor: float = 1.0, unit: str | None = None
+) -> list[float]:
+    """``V``, ``A,B,C`` or ``LO:HI:STEP`` (inclusive) as numbers in ``limits``.
+
+    Raises
+    ------
+    ValueError
+        With the problem in words.
+    """
+    form = f"expected V, A,B,C or LO:HI:STEP, got {text[:40]!r}"
+    if ":" in text:
+        parts = [decimal(v) for v in text.split(":")]
+        if len(parts) != 3 or None in parts:
+            raise ValueError(form)
+        lo, hi, step = parts
+        if not (step > 0 and hi >= lo):
+            raise ValueError(f"{form} (LO <= HI and STEP > 0)")
+        count = math.floor((hi - lo) / step + 0.5) + 1
+        if count > MAX_VALUES:
+            raise ValueError(f"{text[:40]} is {count} values: at most {MAX_VALUES}")
+        values = [round(lo + k * step, 12) for k in range(count)]
+    else:
+        values = [decimal(v) for v in text.split(",")]
+        if None in values:
+            raise ValueError(form)
+        if len(values) > MAX_VALUES:
+            raise ValueError(f"{len(values)} values: at most {MAX_VALUES}")
+    for v in values:
+        if not limits.holds(v * factor):
+            raise ValueError(f"{v:g} is outside the {limits.what} range: "
+                             f"{limits.text(factor, unit)}")  # fmt: skip
+    return values
+
+
+def _spin_range(text: str) -> tuple[float, float]:
+    """An option type: ``LO:HI`` rev/s, within the model's spins."""
+    lo, sep, hi = text.partition(":")
+    a, b = decimal(lo), decimal(hi)
+    if not sep or a is None or b is None or not a < b:
+        raise argparse.ArgumentTypeError(f"expected LO:HI with LO < HI, got {text[:40]!r}")
+    for v in (a, b):
+        if not SPIN.holds(v):
+            raise argparse.ArgumentTypeError(f"{v:g} is outside the spin range: {SPIN.text()}")
+    return a, b
+
+
+def parse_range(text: str, flag: str) -> tuple[float, float]:
+    """Parse ``LO:HI`` (rev/s), as ``--spin-range`` does."""
     try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
-    return value
+        return _spin_range(text)
+    except argparse.ArgumentTypeError as exc:
+        raise InputError("command line", flag, str(exc)) from None
 
 
-def _positive(text: str) -> float:
-    value = _finite(text)
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"{text} must be positive")
-    return value
-
-
-def _correlation(text: str) -> float:
-    value = _finite(text)
-    if not -1 < value < 1:
-        raise argparse.ArgumentTypeError(f"{text} is not between -1 and 1 (exclusive)")
-    return value
-
-
-def _pair(text: str) -> tuple[float, float]:
-    parts = text.split(",")
-    if len(parts) != 2:
-        raise argparse.ArgumentTypeError(f"expected X,Y, got {text!r}")
-    x, y = (_finite(part.strip()) for part in parts)
-    return x, y
-
-
-def _nonnegative(text: str) -> float:
-    value = _finite(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{text} must not be negative")
-    return value
-
-
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{text} must not be negative")
-    return value
+def _path(text: str) -> str:
+    """An option type: a path that is not empty."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("the path is empty")
+    return text
 
 
 def parse_names(text: str, flag: str) -> list[str]:
@@ -149,29 +280,16 @@ def parse_fix(text: str, flag: str = "--fix") -> dict[str, float]:
     for item in (part.strip() for part in text.split(",")):
         name, sep, value = item.partition("=")
         if not sep or not name.strip():
-            raise InputError("command line", flag, f"expected NAME=VALUE, got {item!r}")
-        try:
-            number = float(value)
-        except ValueError:
-            raise InputError(
-                "command line", flag, f"{name.strip()}: {value!r} is not a number"
-            ) from None
+            raise InputError("command line", flag, f"expected NAME=VALUE, got {item[:40]!r}")
+        number = decimal(value)
+        if number is None:
+            raise InputError("command line", flag, f"{name.strip()[:40]}: "
+                             f"{_not_a_number(value)}")  # fmt: skip
         for key in expand_names([name], "command line", flag):
             if key in fixed:
                 raise InputError("command line", flag, f"{key} is given twice")
             fixed[key] = check_value(key, number, "command line", flag)
     return fixed
-
-
-def parse_range(text: str, flag: str) -> tuple[float, float]:
-    """Parse ``LO:HI`` (rev/s)."""
-    lo, sep, hi = text.partition(":")
-    try:
-        if not sep:
-            raise ValueError
-        return float(lo), float(hi)
-    except ValueError:
-        raise InputError("command line", flag, f"expected LO:HI, got {text!r}") from None
 
 
 def _units_arg(p: argparse.ArgumentParser) -> None:
@@ -193,23 +311,30 @@ def _thrust_arg(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _names_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--free", action=_Merged, default="", help="extra free parameters, comma-separated"
+    )
+
+
 def _estimator_args(p: argparse.ArgumentParser, loss: bool) -> None:
     """The options every estimator takes (``fit``, ``filter``, ``batch``)."""
     p.add_argument(
         "--missile", help="bundled name or TOML path (default: the log's, else report-typical)"
     )
-    p.add_argument("--free", default="", help="extra free parameters, comma-separated")
-    p.add_argument("--fix", default="", help="NAME=VALUE,... fixed parameters")
+    _names_arg(p)
+    p.add_argument("--fix", action=_Merged, default="", help="NAME=VALUE,... fixed parameters")
     if loss:
         p.add_argument("--loss", choices=("linear", "soft_l1", "huber"), default="linear")
     _thrust_arg(p)
     p.add_argument(
         "--noise",
-        type=_positive,
+        type=_number(positive=True),
         help="the camera's noise sigma, track length unit (warns if the residuals are larger)",
     )
     p.add_argument(
         "--spin-range",
+        type=_spin_range,
         help="LO:HI rev/s to search (default -50:50); the stand's set spin tightens detection",
     )
     p.add_argument(
@@ -222,23 +347,26 @@ def _estimator_args(p: argparse.ArgumentParser, loss: bool) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The argument parser (flags as in CONVENTIONS.md)."""
+    """The argument parser (flags as in CONVENTIONS.md; ranges from :mod:`malinv.limits`)."""
     from ._version import __version__
 
+    inch = {"factor": INCH_M, "unit": "in"}
     parser = _Parser(prog="malinv", description="Thrust malalignment from nozzle tracks.")
     parser.add_argument("--version", action="version", version=f"malinv {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     s = sub.add_parser("simulate", help="write a simulated nozzle track CSV")
     s.add_argument("--missile", default="report-typical", help="bundled name or TOML path")
-    s.add_argument("--alpha", type=_finite, required=True, help="malalignment, rad")
-    s.add_argument("--phase", type=_finite, default=0.0, help="thrust phase, rad")
-    s.add_argument("--spin", type=_finite, default=0.0, help="initial spin, rev/s")
-    s.add_argument("--ignition-time", type=_finite, default=0.0, help="s on the track clock")
-    s.add_argument("--t-end", type=_positive, default=1.2, help="last sample time, s")
-    s.add_argument("--rate", type=_positive, default=1000.0, help="sample rate, Hz")
-    s.add_argument("--noise", type=_nonnegative, default=0.0, help="noise sigma, track length unit")
-    s.add_argument("--seed", type=_seed, default=0, help="noise seed")
+    s.add_argument("--alpha", type=_number(SIGNED_ALPHA), required=True,
+                   help="malalignment, rad")  # fmt: skip
+    s.add_argument("--phase", type=_number(PHASE), default=0.0, help="thrust phase, rad")
+    s.add_argument("--spin", type=_number(SPIN), default=0.0, help="initial spin, rev/s")
+    s.add_argument("--ignition-time", type=_number(), default=0.0, help="s on the track clock")
+    s.add_argument("--t-end", type=_number(DURATION), default=1.2, help="last sample time, s")
+    s.add_argument("--rate", type=_number(RATE), default=1000.0, help="sample rate, Hz")
+    s.add_argument("--noise", type=_number(), default=0.0,
+                   help="noise sigma, track length unit (0: none)")  # fmt: skip
+    s.add_argument("--seed", type=_whole(SEED), default=0, help="noise seed")
     s.add_argument("--length-unit", choices=("in", "ft", "mm", "cm", "m"), default="in")
     s.add_argument("--inertia-rates", action="store_true", help="include dI/dt terms (eqs. 14-16)")
     s.add_argument(
@@ -283,16 +411,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="keep reading a log that is still being written, printing the estimate, until "
         "it stops growing for --timeout seconds or Ctrl-C",
     )
-    flt.add_argument(
-        "--timeout", type=_positive, default=10.0, help="--follow: seconds without new data"
-    )
+    flt.add_argument("--timeout", type=_number(TIMEOUT), default=10.0,
+                     help="--follow: seconds without new data")  # fmt: skip
     bt = sub.add_parser("batch", help="estimate many tracks or logs: one CSV row each")
     bt.add_argument("tracks", nargs="+", help="track or log CSVs, folders (their *.csv), globs")
     bt.add_argument(
         "-o", "--output", required=True, help="results CSV, one row per track (- for stdout)"
     )
     bt.add_argument("--estimator", choices=("fit", "filter"), default="fit")
-    bt.add_argument("--jobs", type=_jobs, default=1, help="local worker processes")
+    bt.add_argument("--jobs", type=_whole(JOBS), default=1, help="local worker processes")
     bt.add_argument("--scheduler", help="address of a running Dask scheduler (malinv[dask])")
     bt.add_argument("--resume", action="store_true", help="skip the tracks already in -o")
     _estimator_args(bt, loss=True)
@@ -300,44 +427,48 @@ def build_parser() -> argparse.ArgumentParser:
     _units_arg(bt)
     dg = sub.add_parser("design", help="plan a test: precision, error budget, excursion")
     dg.add_argument("--missile", default="report-typical", help="bundled name or TOML path")
-    dg.add_argument(
-        "--spin", default="0", help="rev/s: a value, a list A,B,C or a range LO:HI:STEP"
-    )
-    dg.add_argument("--rate", default="1000", help="frame rate(s), Hz")
-    dg.add_argument("--duration", default="1.2", help="track duration(s), s")
-    dg.add_argument("--noise", type=_positive, default=0.02, help="camera noise sigma, in")
-    dg.add_argument("--alpha", default="0.001", help="expected alpha(s), rad")
-    dg.add_argument("--phase", type=_finite, default=0.0, help="thrust phase, rad")
-    dg.add_argument(
-        "--ring-radius", type=_positive, help="the stand's ring radius at the nozzle, in"
-    )
-    dg.add_argument("--free", default="", help="extra free parameters, comma-separated")
-    dg.add_argument(
-        "--budget", default="", help="NAME=SIZE,... budget sizes (docs/design-a-test.md)"
-    )
-    dg.add_argument("--budget-at", help="spins for the budget and the verdict (default: all)")
+    dg.add_argument("--spin", type=_values(SPIN), default="0",
+                    help="rev/s: a value, a list A,B,C or a range LO:HI:STEP")  # fmt: skip
+    dg.add_argument("--rate", type=_values(RATE), default="1000", help="frame rate(s), Hz")
+    dg.add_argument("--duration", type=_values(DURATION), default="1.2",
+                    help="track duration(s), s")  # fmt: skip
+    dg.add_argument("--noise", type=_number(NOISE, **inch), default=0.02,
+                    help="camera noise sigma, in")  # fmt: skip
+    dg.add_argument("--alpha", type=_values(ALPHA), default="0.001", help="expected alpha(s), rad")
+    dg.add_argument("--phase", type=_number(PHASE), default=0.0, help="thrust phase, rad")
+    dg.add_argument("--ring-radius", type=_number(RING, **inch),
+                    help="the stand's ring radius at the nozzle, in")  # fmt: skip
+    _names_arg(dg)
+    dg.add_argument("--budget", action=_Merged, default="",
+                    help="NAME=SIZE,... budget sizes (docs/design-a-test.md)")  # fmt: skip
+    dg.add_argument("--budget-at", type=_values(SPIN),
+                    help="spins for the budget and the verdict (default: all)")  # fmt: skip
     _units_arg(dg)
     dg.add_argument("--json", action="store_true", help="print the result as JSON")
     dg.add_argument("-o", "--output", help="write the JSON result here")
     dg.add_argument("--plot", help="the bound against spin and the budget's bars (PNG)")
     st = sub.add_parser("study", help="Monte Carlo of the estimators at design points")
     st.add_argument("--missile", default="report-typical", help="bundled name or TOML path")
-    st.add_argument("--spin", default="5.3", help="rev/s: a value, a list or a range LO:HI:STEP")
-    st.add_argument("--alpha", type=_finite, default=3e-3, help="true alpha, rad")
-    st.add_argument("--phase", type=_finite, default=0.7, help="true thrust phase, rad")
-    st.add_argument("--rate", type=_positive, default=1000.0, help="frame rate, Hz")
-    st.add_argument("--duration", type=_positive, default=1.2, help="track duration, s")
-    st.add_argument("--noise", type=_positive, default=0.02, help="camera noise sigma, in")
-    st.add_argument("--noise-rho", type=_correlation, default=0.0,
+    st.add_argument("--spin", type=_values(SPIN), default="5.3",
+                    help="rev/s: a value, a list or a range LO:HI:STEP")  # fmt: skip
+    st.add_argument("--alpha", type=_number(ALPHA), default=3e-3, help="true alpha, rad")
+    st.add_argument("--phase", type=_number(PHASE), default=0.7, help="true thrust phase, rad")
+    st.add_argument("--rate", type=_number(RATE), default=1000.0, help="frame rate, Hz")
+    st.add_argument("--duration", type=_number(DURATION), default=1.2, help="track duration, s")
+    st.add_argument("--noise", type=_number(NOISE, **inch), default=0.02,
+                    help="camera noise sigma, in")  # fmt: skip
+    st.add_argument("--noise-rho", type=_number(NOISE_RHO), default=0.0,
                     help="lag-one correlation of the noise (AR(1)); 0 is white")  # fmt: skip
-    st.add_argument("--ignition-time", type=_finite, default=0.0, help="true ignition time, s")
-    st.add_argument("--offset", type=_pair, default=(0.0, 0.0), help="true track offset X,Y, in")
-    st.add_argument("--runs", type=_jobs, default=200, help="tracks per design point")
-    st.add_argument("--seed", type=_seed, default=20261216, help="the noise's seed")
+    st.add_argument("--ignition-time", type=_number(), default=0.0, help="true ignition time, s")
+    st.add_argument("--offset", type=_pair(OFFSET, **inch), default=(0.0, 0.0),
+                    help="true track offset X,Y, in")  # fmt: skip
+    st.add_argument("--runs", type=_whole(RUNS), default=200, help="tracks per design point")
+    st.add_argument("--seed", type=_whole(SEED), default=20261216, help="the noise's seed")
     st.add_argument("--estimator", choices=("fit", "filter", "both"), default="fit")
-    st.add_argument("--free", default="", help="extra free parameters, comma-separated")
-    st.add_argument("--perturb", default="", help="NAME=SIZE,... budget terms in the truth only")
-    st.add_argument("--jobs", type=_jobs, default=1, help="local worker processes")
+    _names_arg(st)
+    st.add_argument("--perturb", action=_Merged, default="",
+                    help="NAME=SIZE,... budget terms in the truth only")  # fmt: skip
+    st.add_argument("--jobs", type=_whole(JOBS), default=1, help="local worker processes")
     st.add_argument("--scheduler", help="address of a running Dask scheduler (malinv[dask])")
     st.add_argument("--json", action="store_true", help="print the result as JSON")
     st.add_argument("-o", "--output", help="write the JSON result here")
@@ -345,8 +476,8 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--json", action="store_true")
 
     ls = sub.add_parser("listing", help="the report's Appendix I listing, as CSV")
-    ls.add_argument("--alpha", type=_finite, required=True, help="malalignment, rad")
-    ls.add_argument("--spin", type=_finite, default=0.0, help="initial spin, rev/s")
+    ls.add_argument("--alpha", type=_number(ALPHA), required=True, help="malalignment, rad")
+    ls.add_argument("--spin", type=_number(SPIN), default=0.0, help="initial spin, rev/s")
 
     k = sub.add_parser("cache", help="the compiled-model cache: where it is, or clean it")
     k.add_argument("action", choices=("info", "clean"), help="info: list; clean: delete")
@@ -354,7 +485,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     c = sub.add_parser("curves", help="regenerate the report's prediction curves (PNG)")
     _units_arg(c)
-    c.add_argument("--out", required=True, help="output directory")
+    c.add_argument("--out", type=_path, required=True, help="output directory")
     return parser
 
 
@@ -362,18 +493,24 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     from .dynamics.missile import load_missile
     from .dynamics.simulation import default_times, simulate
     from .io.track import write_track
+    from .limits import MAX_SAMPLES, ignition
     from .units import length_factor
 
-    missile = load_missile(args.missile)
-    if args.t_end * args.rate > MAX_SAMPLES:
+    if args.noise != 0:
+        NOISE.check(args.noise, "command line", "--noise", length_factor(args.length_unit),
+                    args.length_unit)  # fmt: skip
+    count = math.floor(args.t_end * args.rate + 1e-9) + 1
+    if count > MAX_SAMPLES:
         raise InputError(
             "command line",
             "--t-end/--rate",
-            f"{args.t_end:g} s at {args.rate:g} Hz is more than {MAX_SAMPLES} samples",
+            f"{args.t_end:g} s at {args.rate:g} Hz is {count} samples: more than {MAX_SAMPLES}",
         )
     t = default_times(args.t_end, args.rate)
     if len(t) < 2:
         raise InputError("command line", "--t-end/--rate", "fewer than two samples")
+    ignition(args.ignition_time, 0.0, float(t[-1]), "command line", "--ignition-time")
+    missile = load_missile(args.missile)
     factor = length_factor(args.length_unit)
     result = simulate(
         missile,
@@ -449,7 +586,7 @@ def _estimator_arguments(args: argparse.Namespace) -> dict:
         "free": parse_names(args.free, "--free") if args.free else [],
         "fixed": parse_fix(args.fix) if args.fix else {},
         "noise": args.noise,
-        "spin_range": parse_range(args.spin_range, "--spin-range") if args.spin_range else None,
+        "spin_range": args.spin_range,
         "thrust": args.thrust,
         "columns": parse_columns(args.columns, args.profile),
     }
@@ -535,27 +672,6 @@ def _cmd_batch(args: argparse.Namespace) -> int:
     return 1 if result.failed else 0
 
 
-def parse_values(text: str, flag: str) -> list[float]:
-    """``V``, ``A,B,C`` or ``LO:HI:STEP`` (inclusive) as numbers."""
-    import numpy as np
-
-    try:
-        if ":" in text:
-            lo, hi, step = (float(v) for v in text.split(":"))
-            if not (step > 0 and hi >= lo and (hi - lo) / step <= 10_000):
-                raise ValueError
-            values = list(np.round(np.arange(lo, hi + step / 2, step), 12))
-        else:
-            values = [float(v) for v in text.split(",")]
-    except ValueError:
-        raise InputError(
-            "command line", flag, f"expected V, A,B,C or LO:HI:STEP, got {text!r}"
-        ) from None
-    if not values or not all(math.isfinite(v) for v in values):
-        raise InputError("command line", flag, f"expected finite numbers, got {text!r}")
-    return values
-
-
 def _executor(address: str | None):
     """A Dask client and its executor for ``--scheduler``, or (None, None)."""
     if not address:
@@ -612,17 +728,18 @@ def _cmd_design(args: argparse.Namespace) -> int:
     _check_outputs(args, [args.missile])
     result = design(
         args.missile,
-        spins=parse_values(args.spin, "--spin"),
-        rates_hz=parse_values(args.rate, "--rate"),
-        durations_s=parse_values(args.duration, "--duration"),
+        spins=args.spin,
+        rates_hz=args.rate,
+        durations_s=args.duration,
         noise_in=args.noise,
-        alphas=parse_values(args.alpha, "--alpha"),
+        alphas=args.alpha,
         phase=args.phase,
         ring_radius_in=args.ring_radius,
         free=parse_names(args.free, "--free") if args.free else [],
         sizes=parse_sizes(args.budget) if args.budget else None,
         units=args.units,
-        budget_spins=parse_values(args.budget_at, "--budget-at") if args.budget_at else None,
+        budget_spins=args.budget_at,
+        progress=True if sys.stderr.isatty() else None,
     )
     text = dumps(result.to_dict())
     _write_outputs(args, [args.missile], text, figure=lambda: design_figure(result))
@@ -639,7 +756,7 @@ def _cmd_study(args: argparse.Namespace) -> int:
     try:
         result = study(
             args.missile,
-            spins=parse_values(args.spin, "--spin"),
+            spins=args.spin,
             alpha=args.alpha,
             phase=args.phase,
             rate_hz=args.rate,
@@ -664,16 +781,6 @@ def _cmd_study(args: argparse.Namespace) -> int:
     _write_outputs(args, [args.missile], text)
     print(text if args.json else result.report(), file=_console(args.output))
     return 0
-
-
-def _jobs(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if not 1 <= value <= 1024:
-        raise argparse.ArgumentTypeError(f"{value} is not between 1 and 1024")
-    return value
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
