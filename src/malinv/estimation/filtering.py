@@ -460,7 +460,7 @@ def filter(
     opts = _checked(options)
     prep = prepare(
         log, missile, free, fixed, "consistent", False, noise, spin_range, thrust, opts.control,
-        columns, length_unit, time_unit,
+        columns, length_unit, time_unit, "filter",
     )  # fmt: skip
     problem = prep.problem
     _check_free(problem)

@@ -96,22 +96,24 @@ def prepare(
     columns: ColumnMap | Mapping[str, str] | str | None = None,
     length_unit: str | None = None,
     time_unit: str | None = None,
+    caller: str = "fit",
 ) -> Prepared:
     """Read and check a track or log (a Track, a path, ``-``, a DataFrame: see
     :func:`malinv.io.track.as_track`), resolve its missile, thrust, ignition, spin range
     and parameters, and set up the residuals and the search (arguments as for
-    :func:`malinv.fit`, checked here for both estimators)."""
-    free = limits.names(free, "fit", "free")
-    fixed = limits.fixed_values(fixed, "fit", "fixed")
+    :func:`malinv.fit`, checked here for both estimators; ``caller``, ``"fit"`` or
+    ``"filter"``, names the source of an argument's error)."""
+    free = limits.names(free, caller, "free")
+    fixed = limits.fixed_values(fixed, caller, "fixed")
     if spin_range is not None:
-        spin_range = limits.pair(spin_range, "fit", "spin_range")
-    limits.choice(thrust, logs.THRUST_MODES, "fit", "thrust")
-    limits.choice(units, UNIT_SYSTEMS, "fit", "units")
-    limits.flag(inertia_rate_terms, "fit", "inertia_rate_terms")
-    check_control(control, "fit", "control")
+        spin_range = limits.pair(spin_range, caller, "spin_range")
+    limits.choice(thrust, logs.THRUST_MODES, caller, "thrust")
+    limits.choice(units, UNIT_SYSTEMS, caller, "units")
+    limits.flag(inertia_rate_terms, caller, "inertia_rate_terms")
+    check_control(control, caller, "control")
     tr = check_track(as_track(track, columns=columns, length_unit=length_unit, time_unit=time_unit))
     if noise is not None:
-        noise = limits.NOISE.check(noise, "fit", "noise", tr.length_factor, tr.length_unit)
+        noise = limits.NOISE.check(noise, caller, "noise", tr.length_factor, tr.length_unit)
     tr, notes = _without_outliers(tr)
     m = load_missile(logs.log_missile(tr, missile))
     free_names, values = resolve_parameters(tr, free, fixed, m.unbalance)
