@@ -73,11 +73,45 @@ class _Merged(argparse.Action):
         setattr(namespace, self.dest, f"{before},{values}" if before else values)
 
 
+def _shown_default(value: object) -> str:
+    """An option's default as it is written on the command line."""
+    if isinstance(value, float):
+        return f"{value:g}"
+    if isinstance(value, tuple):
+        return ",".join(_shown_default(v) for v in value)
+    return str(value)
+
+
+class _HelpFormatter(argparse.HelpFormatter):
+    """Help that shows every option's default (unless its help already says it)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        if (
+            action.option_strings
+            and default is not None
+            and default is not False
+            and default not in ("", [], argparse.SUPPRESS)
+            and "default" not in text
+        ):
+            text += f" (default: {_shown_default(default).replace('%', '%%')})"
+        return text
+
+
+def _command(sub, name: str, purpose: str) -> argparse.ArgumentParser:
+    """A subcommand whose one-line ``purpose`` heads its help and the command list."""
+    return sub.add_parser(name, help=purpose, description=f"{purpose[0].upper()}{purpose[1:]}.")
+
+
 class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors, exit status 2, negative numbers as values, and
-    every option that takes a value given at most once (unless it merges)."""
+    """argparse with one-line errors, exit status 2, negative numbers as values, no
+    abbreviated options (``--spin`` is not ``--spin-range``), defaults in the help,
+    and every option that takes a value given at most once (unless it merges)."""
 
     def __init__(self, *args, **kwargs) -> None:
+        kwargs.setdefault("allow_abbrev", False)
+        kwargs.setdefault("formatter_class", _HelpFormatter)
         super().__init__(*args, **kwargs)
         self._negative_number_matcher = _NEGATIVE
 
@@ -297,7 +331,7 @@ def _units_arg(p: argparse.ArgumentParser) -> None:
         "--units",
         choices=("consistent", "report"),
         default="consistent",
-        help="consistent (physical, default) or the report's mixed in-lb/slug-in^2 arithmetic",
+        help="consistent (physical) or the report's mixed in-lb/slug-in^2 arithmetic",
     )
 
 
@@ -325,7 +359,8 @@ def _estimator_args(p: argparse.ArgumentParser, loss: bool) -> None:
     _names_arg(p)
     p.add_argument("--fix", action=_Merged, default="", help="NAME=VALUE,... fixed parameters")
     if loss:
-        p.add_argument("--loss", choices=("linear", "soft_l1", "huber"), default="linear")
+        p.add_argument("--loss", choices=("linear", "soft_l1", "huber"), default="linear",
+                       help="least-squares loss (soft_l1, huber: robust to outliers)")  # fmt: skip
     _thrust_arg(p)
     p.add_argument(
         "--noise",
@@ -355,7 +390,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"malinv {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    s = sub.add_parser("simulate", help="write a simulated nozzle track CSV")
+    s = _command(sub, "simulate", "write a simulated nozzle track CSV (noise-free unless --noise)")
     s.add_argument("--missile", default="report-typical", help="bundled name or TOML path")
     s.add_argument("--alpha", type=_number(SIGNED_ALPHA), required=True,
                    help="malalignment, rad")  # fmt: skip
@@ -365,9 +400,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--t-end", type=_number(DURATION), default=1.2, help="last sample time, s")
     s.add_argument("--rate", type=_number(RATE), default=1000.0, help="sample rate, Hz")
     s.add_argument("--noise", type=_number(), default=0.0,
-                   help="noise sigma, track length unit (0: none)")  # fmt: skip
+                   help="noise sigma, track length unit (default: 0, noise-free)")  # fmt: skip
     s.add_argument("--seed", type=_whole(SEED), default=0, help="noise seed")
-    s.add_argument("--length-unit", choices=("in", "ft", "mm", "cm", "m"), default="in")
+    s.add_argument("--length-unit", choices=("in", "ft", "mm", "cm", "m"), default="in",
+                   help="the track's length unit")  # fmt: skip
     s.add_argument("--inertia-rates", action="store_true", help="include dI/dt terms (eqs. 14-16)")
     s.add_argument(
         "--unbalance",
@@ -385,7 +421,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("-o", "--output", required=True, help="output CSV (- for standard output)")
     s.add_argument("--json", action="store_true", help="print a JSON summary")
 
-    f = sub.add_parser("fit", help="estimate alpha, phase and spin from a track CSV")
+    f = _command(sub, "fit", "estimate alpha, phase and spin from a track or log by least squares")
     f.add_argument("track", help="track or test-stand log: CSV or TDMS (- for standard input)")
     _estimator_args(f, loss=True)
     f.add_argument("--inertia-rates", action="store_true", help="include dI/dt terms (eqs. 14-16)")
@@ -394,8 +430,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("-o", "--output", help="write the JSON result here")
     f.add_argument("--plot", help="write a figure of the fit (PNG)")
 
-    flt = sub.add_parser(
-        "filter", help="replay a track or test-stand log through the unscented Kalman filter"
+    flt = _command(
+        sub, "filter", "replay a track or test-stand log through the unscented Kalman filter"
     )
     flt.add_argument("log", help="test-stand log or track: CSV or TDMS (- for standard input)")
     _estimator_args(flt, loss=False)
@@ -413,19 +449,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     flt.add_argument("--timeout", type=_number(TIMEOUT), default=10.0,
                      help="--follow: seconds without new data")  # fmt: skip
-    bt = sub.add_parser("batch", help="estimate many tracks or logs: one CSV row each")
+    bt = _command(sub, "batch", "estimate many tracks or logs: one CSV row each")
     bt.add_argument("tracks", nargs="+", help="track or log CSVs, folders (their *.csv), globs")
     bt.add_argument(
         "-o", "--output", required=True, help="results CSV, one row per track (- for stdout)"
     )
-    bt.add_argument("--estimator", choices=("fit", "filter"), default="fit")
+    bt.add_argument("--estimator", choices=("fit", "filter"), default="fit",
+                    help="the estimator run on each track")  # fmt: skip
     bt.add_argument("--jobs", type=_whole(JOBS), default=1, help="local worker processes")
     bt.add_argument("--scheduler", help="address of a running Dask scheduler (malinv[dask])")
     bt.add_argument("--resume", action="store_true", help="skip the tracks already in -o")
     _estimator_args(bt, loss=True)
     bt.add_argument("--inertia-rates", action="store_true", help="include dI/dt terms (eqs. 14-16)")
     _units_arg(bt)
-    dg = sub.add_parser("design", help="plan a test: precision, error budget, excursion")
+    dg = _command(sub, "design", "plan a test: precision, error budget, excursion")
     dg.add_argument("--missile", default="report-typical", help="bundled name or TOML path")
     dg.add_argument("--spin", type=_values(SPIN), default="0",
                     help="rev/s: a value, a list A,B,C or a range LO:HI:STEP")  # fmt: skip
@@ -447,7 +484,7 @@ def build_parser() -> argparse.ArgumentParser:
     dg.add_argument("--json", action="store_true", help="print the result as JSON")
     dg.add_argument("-o", "--output", help="write the JSON result here")
     dg.add_argument("--plot", help="the bound against spin and the budget's bars (PNG)")
-    st = sub.add_parser("study", help="Monte Carlo of the estimators at design points")
+    st = _command(sub, "study", "Monte Carlo of the estimators at design points")
     st.add_argument("--missile", default="report-typical", help="bundled name or TOML path")
     st.add_argument("--spin", type=_values(SPIN), default="5.3",
                     help="rev/s: a value, a list or a range LO:HI:STEP")  # fmt: skip
@@ -464,7 +501,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="true track offset X,Y, in")  # fmt: skip
     st.add_argument("--runs", type=_whole(RUNS), default=200, help="tracks per design point")
     st.add_argument("--seed", type=_whole(SEED), default=20261216, help="the noise's seed")
-    st.add_argument("--estimator", choices=("fit", "filter", "both"), default="fit")
+    st.add_argument("--estimator", choices=("fit", "filter", "both"), default="fit",
+                    help="the estimator(s) run on each simulated track")  # fmt: skip
     _names_arg(st)
     st.add_argument("--perturb", action=_Merged, default="",
                     help="NAME=SIZE,... budget terms in the truth only")  # fmt: skip
@@ -472,18 +510,20 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--scheduler", help="address of a running Dask scheduler (malinv[dask])")
     st.add_argument("--json", action="store_true", help="print the result as JSON")
     st.add_argument("-o", "--output", help="write the JSON result here")
-    v = sub.add_parser("validate", help="Appendix II checks against exact solutions")
-    v.add_argument("--json", action="store_true")
+    v = _command(
+        sub, "validate", "check the model against the report's Appendix II exact solutions"
+    )
+    v.add_argument("--json", action="store_true", help="print the checks as JSON")
 
-    ls = sub.add_parser("listing", help="the report's Appendix I listing, as CSV")
+    ls = _command(sub, "listing", "the report's Appendix I listing, as CSV")
     ls.add_argument("--alpha", type=_number(ALPHA), required=True, help="malalignment, rad")
     ls.add_argument("--spin", type=_number(SPIN), default=0.0, help="initial spin, rev/s")
 
-    k = sub.add_parser("cache", help="the compiled-model cache: where it is, or clean it")
+    k = _command(sub, "cache", "the compiled-model cache: where it is, or clean it")
     k.add_argument("action", choices=("info", "clean"), help="info: list; clean: delete")
     k.add_argument("--all", action="store_true", help="clean: also this version's library")
 
-    c = sub.add_parser("curves", help="regenerate the report's prediction curves (PNG)")
+    c = _command(sub, "curves", "regenerate the report's prediction curves (PNG)")
     _units_arg(c)
     c.add_argument("--out", type=_path, required=True, help="output directory")
     return parser
