@@ -104,9 +104,9 @@ RANGES = (ALPHA, PHASE, SPIN, THRUST_SCALE, NOISE, RATE, DURATION, OFFSET, RING,
 
 # The work a command may do.
 MAX_SAMPLES = 2_000_000  # samples of one track (simulated, estimated or planned)
-MAX_GRID_SAMPLES = 20_000_000  # design: samples summed over its settings (a bound each)
-MAX_BUDGET_SAMPLES = 2_000_000  # design: samples summed over the spins of its budget
-MAX_STUDY_SAMPLES = 20_000_000  # study: samples summed over every track it estimates
+MAX_GRID_SAMPLES = 10_000_000  # design: samples summed over its settings (a bound each)
+MAX_BUDGET_SAMPLES = 150_000  # design: samples summed over the spins of its budget
+MAX_STUDY_SAMPLES = 5_000_000  # study: samples summed over every track it estimates
 MAX_VALUES = 1000  # values of one list option (design --spin 0:50:0.05 is 1001)
 
 WORK = {
@@ -123,7 +123,7 @@ WORK = {
 
 
 _DECIMAL = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
-_WHOLE = re.compile(r"\+?[0-9]+")
+_WHOLE = re.compile(r"[+-]?[0-9]+")
 MAX_NUMBER_TEXT = 100  # characters of a number written as text
 
 
@@ -139,7 +139,7 @@ def decimal(text: str) -> float | None:
 
 
 def whole_text(text: str) -> int | None:
-    """A whole number written in decimal digits (``12``, ``+12``), as an int; None if
+    """A whole number written in decimal digits (``12``, ``+12``, ``-3``), as an int; None if
     the text is not one."""
     s = text.strip()
     if len(s) > MAX_NUMBER_TEXT or not _WHOLE.fullmatch(s):

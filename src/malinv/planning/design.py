@@ -438,8 +438,8 @@ def design(
                    "(plan fewer)")  # fmt: skip
     budget = len(at) * counts[rates[0], durations[0]]
     limits.samples(budget, src, "budget_spins", limits.MAX_BUDGET_SAMPLES,
-                   f"the budgets at {len(at)} spins (choose fewer: budget_spins, "
-                   "--budget-at)")  # fmt: skip
+                   f"the budgets at {len(at)} spin(s) (draw them at fewer spins, "
+                   "--budget-at, or on a shorter or slower track)")  # fmt: skip
     m = load_missile(missile)
     out = DesignResult(m.name, float(noise_in), tuple(names), ring_radius_in=ring_radius_in)
     from .bounds import cramer_rao
