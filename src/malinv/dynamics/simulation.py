@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .. import limits, units
-from ..errors import InputError, finite
+from ..errors import InputError
 from ..parameters import TWO_PI, is_length, unit_of
 from . import _abi, _compiled, integrator, model
 from .integrator import DEFAULT_CONTROL, StepControl, Variant, nozzle_xy
@@ -433,8 +433,8 @@ def simulate(
         "thrust_scale": thrust_scale,
         **{k: known[k] if v is None else v for k, v in given.items()},
     }  # fmt: skip
-    values = {name: finite("simulate", name, v) for name, v in named.items()}
-    t0 = finite("simulate", "t0", t0)
+    values = {name: limits.real(v, "simulate", name) for name, v in named.items()}
+    t0 = limits.real(t0, "simulate", "t0")
     try:
         t_s = t0 + default_times() if t is None else np.asarray(t, float)
     except (TypeError, ValueError):
