@@ -147,7 +147,7 @@ def test_interrupted_runs_leave_one_line_and_no_files(tmp_path, sig, code, word)
         (["simulate", "--alpha", "0.001", "--t-end", "1e9", "-o", "x.csv"],
          "1e9 is outside the duration range: above 0 and at most 100 s"),
         (["simulate", "--alpha", "0.001", "--rate", "1e9", "-o", "x.csv"],
-         "1e9 is outside the frame rate range: above 10 and at most 1e+06 Hz"),
+         "1e9 is outside the frame rate range: above 10 and at most 1000000 Hz"),
         (["simulate", "--alpha", "0.001", "--t-end", "100", "--rate", "1e5", "-o", "x.csv"],
          "100 s at 100000 Hz is 10000001 samples: more than 2000000"),
         (["simulate", "--alpha", "0.001", "--spin", "-1e1", "--t-end", "0.1", "-o", "/"],

@@ -54,16 +54,16 @@ class Range:
     def text(self, factor: float = 1.0, unit: str | None = None) -> str:
         """The range in words, e.g. ``"above 10 and at most 1e+06 Hz"``, in ``unit``
         (``factor`` of this range's unit in one of it; default: this range's)."""
-        lo, hi = self.lo / factor, self.hi / factor
+        lo, hi = _num(self.lo / factor), _num(self.hi / factor)
         shown = self.unit if unit is None else unit
         suffix = "" if shown == "1" else f" {shown}"
         if self.lo_open and self.hi_open:
-            return f"strictly between {lo:.3g} and {hi:.3g}{suffix}"
+            return f"strictly between {lo} and {hi}{suffix}"
         if self.lo_open:
-            return f"above {lo:.3g} and at most {hi:.3g}{suffix}"
+            return f"above {lo} and at most {hi}{suffix}"
         if self.hi_open:
-            return f"from {lo:.3g} to below {hi:.3g}{suffix}"
-        return f"from {lo:.3g} to {hi:.3g}{suffix}"
+            return f"from {lo} to below {hi}{suffix}"
+        return f"from {lo} to {hi}{suffix}"
 
     def check(
         self, value: object, source: str, where: str, factor: float = 1.0, unit: str | None = None
@@ -120,6 +120,19 @@ WORK = {
                           "(runs x spins x estimators x samples)"),
     "MAX_VALUES": (MAX_VALUES, "values in one list option (A,B,C or LO:HI:STEP)"),
 }  # fmt: skip
+
+
+def describe() -> str:
+    """The ranges and the work limits as a text table (``docs/cli.md`` shows it)."""
+    rows = [f"{'value':<20} {'range':<44} unit", f"{'-' * 20} {'-' * 44} ----"]
+    for r in (*RANGES, SIGNED_ALPHA):
+        what = "alpha (simulate)" if r is SIGNED_ALPHA else r.what
+        rows.append(f"{what:<20} {r.text(unit='1'):<44} {r.unit}")
+    rows += ["", f"{'work limit':<20} {'at most':>12}  what"]
+    rows.append(f"{'-' * 20} {'-' * 12}  {'-' * 30}")
+    for name, (value, what) in WORK.items():
+        rows.append(f"{name:<20} {value:>12,}  {what}")
+    return "\n".join(rows)
 
 
 _DECIMAL = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
@@ -266,6 +279,13 @@ def samples(count: int, source: str, where: str, limit: int = MAX_SAMPLES, what:
         text = what or "a track"
         raise InputError(source, where, f"{count} samples: more than {limit} in {text}")
     return count
+
+
+def _num(value: float) -> str:
+    """A bound in words: whole numbers below ten million in full, others to 3 digits."""
+    if float(value).is_integer() and abs(value) < 1e7:
+        return f"{int(value)}"
+    return f"{value:.3g}"
 
 
 def _shown(value: object) -> str:
