@@ -1,6 +1,8 @@
 """Fuzzing: random and mutated track texts, missile files and option values never
-raise anything but malinv's own errors. Derandomized (the same examples every run)
-and budgeted to stay well under 30 s; ``benchmarks/fuzz.py`` runs longer."""
+raise anything but malinv's own errors, and the options of filter, batch, design and
+study give a result or a one-line error with exit status 0, 1 or 2, never a
+traceback. Derandomized (the same examples every run) and budgeted to stay well under
+30 s; ``benchmarks/fuzz.py`` runs longer."""
 
 from __future__ import annotations
 
@@ -10,7 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from malinv import ComputationError, InputError, fit
-from malinv.cli import build_parser, parse_fix, parse_names, parse_range
+from malinv.cli import build_parser, main, parse_fix, parse_names, parse_range
 from malinv.dynamics.missile import parse_missile
 from malinv.io.track import parse_track
 
@@ -89,3 +91,57 @@ def test_fits_of_mutated_tracks(text):
         fit(track, missile="report-typical")
     except (InputError, ComputationError) as exc:
         assert "\n" not in str(exc)
+
+
+# The options of filter, batch, design and study, run through the whole command line.
+# The input (a log, a track, a missile) does not exist, so a command whose options all
+# pass stops at it in one line: every option is parsed and checked (the API's checks
+# come before the inputs are read), and nothing is computed.
+OPTION_VALUES = st.one_of(
+    st.sampled_from(
+        ["0", "1", "-1", "5", "0.02", "-0.5", "1e-300", "1e300", "-1e300", "1e9", "nan", "inf",
+         "-inf", "1_0", "0x10", "", " ", "-", "--", "1:2", "-10:10", "0:50:0.5", "0:1e6:1e-3",
+         "5:1", "1,2", "-1,2", "1,2,3", "a=1", "spin=5", "thrust_level=0.1", "alpha=1e300",
+         "٣", "1e", "9" * 120, "=", ",", ":"]
+    ),
+    st.text(max_size=12),
+)  # fmt: skip
+COMMAND_OPTIONS = {
+    "filter": ["--noise", "--spin-range", "--fix", "--free", "--timeout", "--thrust",
+               "--columns", "--missile"],
+    "batch": ["--jobs", "--noise", "--spin-range", "--fix", "--free", "--estimator", "--loss",
+              "--columns"],
+    "design": ["--spin", "--rate", "--duration", "--noise", "--alpha", "--phase",
+               "--ring-radius", "--free", "--budget", "--budget-at", "--units"],
+    "study": ["--spin", "--alpha", "--phase", "--rate", "--duration", "--noise", "--noise-rho",
+              "--ignition-time", "--offset", "--runs", "--seed", "--estimator", "--free",
+              "--perturb", "--jobs"],
+}  # fmt: skip
+
+
+@st.composite
+def command_lines(draw):
+    """A command of filter, batch, design or study with a few options, fuzzed."""
+    command = draw(st.sampled_from(sorted(COMMAND_OPTIONS)))
+    argv = {
+        "filter": ["filter", "nosuch-log.csv"],
+        "batch": ["batch", "nosuch-track.csv", "-o", "nosuch-dir/r.csv"],
+        "design": ["design", "--missile", "nosuch-missile"],
+        "study": ["study", "--missile", "nosuch-missile"],
+    }[command]
+    for _ in range(draw(st.integers(1, 4))):
+        argv += [draw(st.sampled_from(COMMAND_OPTIONS[command])), draw(OPTION_VALUES)]
+    return argv
+
+
+@settings(derandomize=True, deadline=None, max_examples=max(EXAMPLES // 6, 20),
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
+                                 HealthCheck.function_scoped_fixture])  # fmt: skip
+@given(command_lines())
+def test_command_options(capsys, argv):
+    capsys.readouterr()  # each example reads only its own output
+    status = main(argv)
+    err = capsys.readouterr().err
+    assert status in (0, 1, 2), (argv, status, err)
+    assert "Traceback" not in err, (argv, err)
+    assert status == 2 and err.count("\n") == 1 and err.startswith("malinv: error: "), (argv, err)
