@@ -531,7 +531,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from .dynamics.missile import load_missile
-    from .dynamics.simulation import default_times, simulate
+    from .dynamics.simulation import default_times, sample_count, simulate
     from .io.track import write_track
     from .limits import MAX_SAMPLES, ignition
     from .units import length_factor
@@ -539,7 +539,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if args.noise != 0:
         NOISE.check(args.noise, "command line", "--noise", length_factor(args.length_unit),
                     args.length_unit)  # fmt: skip
-    count = math.floor(args.t_end * args.rate + 1e-9) + 1
+    count = sample_count(args.t_end, args.rate)
     if count > MAX_SAMPLES:
         raise InputError(
             "command line",

@@ -105,6 +105,7 @@ RANGES = (ALPHA, PHASE, SPIN, THRUST_SCALE, NOISE, RATE, DURATION, OFFSET, RING,
 # The work a command may do.
 MAX_SAMPLES = 2_000_000  # samples of one track (simulated, estimated or planned)
 MAX_GRID_SAMPLES = 10_000_000  # design: samples summed over its settings (a bound each)
+MAX_SETTINGS = 10_000  # design: settings (a bound each; each costs a call, however short)
 MAX_BUDGET_SAMPLES = 150_000  # design: samples summed over the spins of its budget
 MAX_STUDY_SAMPLES = 5_000_000  # study: samples summed over every track it estimates
 MAX_VALUES = 1000  # values of one list option (design --spin 0:50:0.05 is 1001)
@@ -114,6 +115,7 @@ WORK = {
                     "study"),
     "MAX_GRID_SAMPLES": (MAX_GRID_SAMPLES, "design: samples summed over its settings (spins x "
                          "rates x durations x alphas)"),
+    "MAX_SETTINGS": (MAX_SETTINGS, "design: settings, spins x rates x durations x alphas"),
     "MAX_BUDGET_SAMPLES": (MAX_BUDGET_SAMPLES, "design: samples summed over the spins at which "
                            "the error budget is drawn"),
     "MAX_STUDY_SAMPLES": (MAX_STUDY_SAMPLES, "study: samples summed over every track estimated "

@@ -44,10 +44,14 @@ PHASE_PARTNERS = (
 )
 
 
+def sample_count(t_end_s: float = 1.2, rate_hz: float = 1000.0) -> int:
+    """How many samples :func:`default_times` gives (counted before any is made)."""
+    return math.floor(t_end_s * rate_hz + 1e-9) + 1
+
+
 def default_times(t_end_s: float = 1.2, rate_hz: float = 1000.0) -> np.ndarray:
     """Sample times 0, 1/rate, ..., t_end (s)."""
-    n = math.floor(t_end_s * rate_hz + 1e-9)
-    return np.arange(n + 1) / rate_hz
+    return np.arange(sample_count(t_end_s, rate_hz)) / rate_hz
 
 
 @dataclass(frozen=True)

@@ -31,7 +31,7 @@ import numpy as np
 from .. import limits
 from .._threads import one_thread
 from ..dynamics.missile import Missile, Table, load_missile
-from ..dynamics.simulation import UNIT_SYSTEMS, default_times, simulate
+from ..dynamics.simulation import UNIT_SYSTEMS, default_times, sample_count, simulate
 from ..errors import InputError
 from ..io.track import MIN_SAMPLES, Track
 from ..limits import Range, decimal
@@ -425,7 +425,11 @@ def design(
     missing = [v for v in at if v not in spins]
     if missing:
         raise InputError(src, "budget_spins", f"{missing[0]:g} is not one of the spins")
-    counts = {(r, d): len(default_times(d, r)) for r in rates for d in durations}
+    settings = len(spins) * len(alphas) * len(rates) * len(durations)
+    if settings > limits.MAX_SETTINGS:
+        raise InputError(src, "settings", f"{settings} settings (spins x rates x durations x "
+                         f"alphas): more than {limits.MAX_SETTINGS} (plan fewer)")  # fmt: skip
+    counts = {(r, d): sample_count(d, r) for r in rates for d in durations}
     for (rate, duration), count in counts.items():
         where = f"{duration:g} s at {rate:g} Hz"
         if count < MIN_SAMPLES:

@@ -32,7 +32,7 @@ import numpy as np
 from .. import limits
 from .._special import t_quantile
 from ..dynamics.missile import Missile, load_missile
-from ..dynamics.simulation import UNIT_SYSTEMS, default_times
+from ..dynamics.simulation import UNIT_SYSTEMS, default_times, sample_count
 from ..errors import InputError
 from ..io.track import MIN_SAMPLES, Track
 from ..parameters import DEFAULT_FREE, expand_names
@@ -231,12 +231,13 @@ def study(
     noise_in = limits.NOISE.check(noise_in, src, "noise_in", INCH_M, "in")
     noise_rho = limits.NOISE_RHO.check(noise_rho, src, "noise_rho")
     units = limits.choice(units, UNIT_SYSTEMS, src, "units")
-    t = default_times(duration_s, rate_hz)
+    count = sample_count(duration_s, rate_hz)
     where = f"{duration_s:g} s at {rate_hz:g} Hz"
-    if len(t) < MIN_SAMPLES:
-        raise InputError(src, "rate_hz", f"{where} is {len(t)} samples: a fit needs "
+    if count < MIN_SAMPLES:
+        raise InputError(src, "rate_hz", f"{where} is {count} samples: a fit needs "
                          f"{MIN_SAMPLES}")  # fmt: skip
-    limits.samples(len(t), src, "rate_hz", what=f"the track of {where}")
+    limits.samples(count, src, "rate_hz", what=f"the track of {where}")
+    t = default_times(duration_s, rate_hz)
     ignition_time = limits.ignition(ignition_time, 0.0, float(t[-1]), src, "ignition_time")
     offset_in = tuple(limits.OFFSET.check(v, src, "offset_in", INCH_M, "in")
                       for v in limits.pair(offset_in, src, "offset_in"))  # fmt: skip
