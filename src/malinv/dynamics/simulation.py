@@ -18,8 +18,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .. import units
-from ..errors import InputError, finite
+from .. import limits, units
+from ..errors import InputError
 from ..parameters import TWO_PI, is_length, unit_of
 from . import _abi, _compiled, integrator, model
 from .integrator import DEFAULT_CONTROL, StepControl, Variant, nozzle_xy
@@ -44,10 +44,14 @@ PHASE_PARTNERS = (
 )
 
 
+def sample_count(t_end_s: float = 1.2, rate_hz: float = 1000.0) -> int:
+    """How many samples :func:`default_times` gives (counted before any is made)."""
+    return math.floor(t_end_s * rate_hz + 1e-9) + 1
+
+
 def default_times(t_end_s: float = 1.2, rate_hz: float = 1000.0) -> np.ndarray:
     """Sample times 0, 1/rate, ..., t_end (s)."""
-    n = math.floor(t_end_s * rate_hz + 1e-9)
-    return np.arange(n + 1) / rate_hz
+    return np.arange(sample_count(t_end_s, rate_hz)) / rate_hz
 
 
 @dataclass(frozen=True)
@@ -306,8 +310,7 @@ class SimulationResult:
         x, y = self.x.copy(), self.y.copy()
         rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
         if noise:
-            if not (math.isfinite(noise) and noise > 0):
-                raise InputError("simulate", "noise", f"must be a positive number, got {noise!r}")
+            limits.NOISE.check(noise, "simulate", "noise", factor, length_unit)
             shake = rng.normal(0.0, noise * factor, size=(2, len(self.t)))
             x, y = x + shake[0], y + shake[1]
         channels = {}
@@ -434,11 +437,15 @@ def simulate(
         "thrust_scale": thrust_scale,
         **{k: known[k] if v is None else v for k, v in given.items()},
     }  # fmt: skip
-    values = {name: finite("simulate", name, v) for name, v in named.items()}
-    t0 = finite("simulate", "t0", t0)
-    t_s = t0 + default_times() if t is None else np.asarray(t, float)
+    values = {name: limits.real(v, "simulate", name) for name, v in named.items()}
+    t0 = limits.real(t0, "simulate", "t0")
+    try:
+        t_s = t0 + default_times() if t is None else np.asarray(t, float)
+    except (TypeError, ValueError):
+        raise InputError("simulate", "t", "expected an array of sample times") from None
     if t_s.ndim != 1 or t_s.size == 0 or np.any(np.diff(t_s) <= 0) or not np.all(np.isfinite(t_s)):
         raise InputError("simulate", "t", "sample times must be finite and strictly increasing")
+    _check_run(values, t_s, inertia_rate_terms, control)
     p = params_of(values)
     unbalance = p[4:8]
     z0, rotating = setup.start_of(np.array([values["spin"]]), unbalance[None])
@@ -461,6 +468,26 @@ def simulate(
         start=start,
         t0=t0,
     )
+
+
+def _check_run(values: dict[str, float], t_s: np.ndarray, inertia_rate_terms, control) -> None:
+    """A run's arguments in their ranges (:mod:`malinv.limits`): a motion the model is
+    made for, sampled at most ``MAX_SAMPLES`` times over at most the longest duration,
+    so that its work is bounded before it starts."""
+    limits.SIGNED_ALPHA.check(values["alpha"], "simulate", "alpha")
+    limits.PHASE.check(values["phase"], "simulate", "phase")
+    limits.SPIN.check(values["spin"], "simulate", "spin")
+    limits.THRUST_SCALE.check(values["thrust_scale"], "simulate", "thrust_scale")
+    limits.samples(len(t_s), "simulate", "t")
+    span = float(t_s[-1] - t_s[0])
+    if span > limits.DURATION.hi:
+        raise InputError("simulate", "t", f"the samples span {span:.6g} s: more than "
+                         f"{limits.DURATION.hi:g} s")  # fmt: skip
+    limits.ignition(values["ignition_time"], float(t_s[0]), float(t_s[-1]), "simulate",
+                    "ignition_time")  # fmt: skip
+    limits.flag(inertia_rate_terms, "simulate", "inertia_rate_terms")
+    if control is not None and not isinstance(control, StepControl):
+        raise InputError("simulate", "control", f"expected a StepControl, got {control!r:.40}")
 
 
 def _turn(
