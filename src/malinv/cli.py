@@ -549,7 +549,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     t = default_times(args.t_end, args.rate)
     if len(t) < 2:
         raise InputError("command line", "--t-end/--rate", "fewer than two samples")
-    ignition(args.ignition_time, 0.0, float(t[-1]), "command line", "--ignition-time")
+    ignition(args.ignition_time, 0.0, None, "command line", "--ignition-time")
     missile = load_missile(args.missile)
     factor = length_factor(args.length_unit)
     result = simulate(

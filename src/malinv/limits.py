@@ -261,12 +261,19 @@ def values(value: object, source: str, where: str, limits: Range) -> list[float]
     return [limits.check(v, source, where) for v in items]
 
 
-def ignition(value: object, t0_s: float, t_end_s: float, source: str, where: str) -> float:
+def ignition(value: object, t0_s: float, t_end_s: float | None, source: str, where: str) -> float:
     """An ignition time (s) on a track's clock: from ``IGNITION_MARGIN_S`` before its
-    first sample ``t0_s`` to its last ``t_end_s`` (the fit's bounds)."""
+    first sample ``t0_s`` to its last ``t_end_s`` (the fit's bounds), or, with
+    ``t_end_s`` None (a simulation, in which a later ignition is no work), any time
+    from the first bound on."""
     number = real(value, source, where)
     lo = t0_s - IGNITION_MARGIN_S
-    if not lo <= number <= t_end_s:
+    if t_end_s is None and number < lo:
+        raise InputError(
+            source, where, f"{number:.6g} s is before the track: the ignition may come "
+            f"{IGNITION_MARGIN_S:g} s before its first sample (from {lo:.6g} s)",
+        )  # fmt: skip
+    if t_end_s is not None and not lo <= number <= t_end_s:
         raise InputError(
             source, where, f"{number:.6g} s is outside the track: the ignition may come "
             f"{IGNITION_MARGIN_S:g} s before its first sample to its last ({lo:.6g} to "

@@ -483,8 +483,7 @@ def _check_run(values: dict[str, float], t_s: np.ndarray, inertia_rate_terms, co
     if span > limits.DURATION.hi:
         raise InputError("simulate", "t", f"the samples span {span:.6g} s: more than "
                          f"{limits.DURATION.hi:g} s")  # fmt: skip
-    limits.ignition(values["ignition_time"], float(t_s[0]), float(t_s[-1]), "simulate",
-                    "ignition_time")  # fmt: skip
+    limits.ignition(values["ignition_time"], float(t_s[0]), None, "simulate", "ignition_time")
     limits.flag(inertia_rate_terms, "simulate", "inertia_rate_terms")
     if control is not None and not isinstance(control, StepControl):
         raise InputError("simulate", "control", f"expected a StepControl, got {control!r:.40}")
