@@ -251,8 +251,11 @@ READY = textwrap.dedent(
     """
     import sys
     from malinv.cli import main
-    from malinv.dynamics import _compiled
+    from malinv.dynamics import _compiled, simulation
     _compiled.load()
+    # 50 times the default's substeps: the longest track malinv takes (100 s at 45
+    # rev/s, malinv.limits) is then a minute in the compiled loop
+    simulation.DEFAULT_CONTROL = simulation.StepControl(max_turn_rad=0.003)
     print("ready", flush=True)
     sys.exit(main({argv!r}))
     """
@@ -275,8 +278,8 @@ def _interrupted(argv: list[str], sig: int, tmp_path) -> tuple[int, str, float]:
     return proc.returncode, err, time.perf_counter() - sent
 
 
-LONG_SIMULATION = ["simulate", "--alpha", "0.001", "--spin", "45", "--t-end", "5000",
-                   "--rate", "1", "-o", "long.csv"]  # fmt: skip
+LONG_SIMULATION = ["simulate", "--alpha", "0.001", "--spin", "45", "--t-end", "100",
+                   "--rate", "20", "-o", "long.csv"]  # fmt: skip
 
 
 @pytest.mark.parametrize(
@@ -284,8 +287,8 @@ LONG_SIMULATION = ["simulate", "--alpha", "0.001", "--spin", "45", "--t-end", "5
     [(signal.SIGINT, 130, "malinv: interrupted"), (signal.SIGTERM, 143, "malinv: terminated")],
 )
 def test_a_signal_stops_a_long_compiled_call_at_once(tmp_path, sig, status, line):
-    """A 5000 s track at 45 rev/s is a minute in the compiled loop; Ctrl-C or SIGTERM
-    ends the command within a second, with its one line and no file."""
+    """A 100 s track at 45 rev/s, finely stepped, is a minute in the compiled loop;
+    Ctrl-C or SIGTERM ends the command within a second, with its one line and no file."""
     code, err, seconds = _interrupted(LONG_SIMULATION, sig, tmp_path)
     assert code == status and err.strip() == line, err
     assert seconds < 1.5
