@@ -16,15 +16,14 @@ import math
 import numbers
 import re
 from collections.abc import Mapping
-from dataclasses import dataclass
 
 from .errors import InputError
 from .parameters import IGNITION_MARGIN_S, MAX_ALPHA_RAD, MAX_SPIN_REV_S, THRUST_SCALE_RANGE
 
 
-@dataclass(frozen=True)
 class Range:
-    """An interval a value must lie in.
+    """An interval a value must lie in (a plain class, not a dataclass: the command
+    line imports this module before it can take Ctrl-C, so it imports little).
 
     Attributes
     ----------
@@ -38,12 +37,17 @@ class Range:
         Whether a bound itself is excluded.
     """
 
-    what: str
-    lo: float
-    hi: float
-    unit: str
-    lo_open: bool = False
-    hi_open: bool = False
+    __slots__ = ("hi", "hi_open", "lo", "lo_open", "unit", "what")
+
+    def __init__(
+        self, what: str, lo: float, hi: float, unit: str, lo_open: bool = False,
+        hi_open: bool = False,
+    ) -> None:  # fmt: skip
+        self.what, self.lo, self.hi, self.unit = what, lo, hi, unit
+        self.lo_open, self.hi_open = lo_open, hi_open
+
+    def __repr__(self) -> str:
+        return f"Range({self.what!r}, {self.lo!r}, {self.hi!r}, {self.unit!r})"
 
     def holds(self, value: float) -> bool:
         """Whether ``value`` (in ``unit``) lies in the range."""
