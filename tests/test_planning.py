@@ -221,13 +221,13 @@ def test_the_command_line_writes_json_and_a_plot(tmp_path, capsys, saved_figures
     [
         (["design", "--spin", "a:b"], "--spin: expected V, A,B,C or LO:HI:STEP"),
         (["design", "--budget", "bogus=1"], "--budget: expected NAME=SIZE"),
-        (["design", "--budget", "thrust_level=-1"], "the size must be >= 0"),
-        (["design", "--alpha", "5"], "alpha: 5 is outside 0 to 0.2"),
+        (["design", "--budget", "thrust_level=-1"], "-1 fraction is outside the thrust_level size"),
+        (["design", "--alpha", "5"], "--alpha: 5 is outside the malalignment range: from 0 to 0.2"),
         (["design", "--rate", "1e9"], "rate: 1e+09 is outside"),
         (["design", "--missile", "nowhere.toml"], "nowhere.toml"),
-        (["study", "--runs", "1"], "runs: expected a whole number from 2"),
+        (["study", "--runs", "1"], "--runs: 1 is outside the runs range: from 2 to 100000"),
         (["study", "--perturb", "thrust=0.01"], "--perturb: expected NAME=SIZE"),
-        (["study", "--noise-rho", "1"], "--noise-rho: 1 is not between -1 and 1"),
+        (["study", "--noise-rho", "1"], "--noise-rho: 1 is outside the noise correlation range"),
         (["study", "--offset", "0.3"], "--offset: expected X,Y, got '0.3'"),
     ],
 )
