@@ -9,7 +9,8 @@ Libraries of other malinv versions stay (``malinv cache clean`` removes them); a
 file makes concurrent processes compile once while the others wait, and the finished
 library is moved into place atomically, so a reader never sees half of one. The code
 is compiled in several translation units at once (one per core, up to four), then
-linked.
+linked. A build says so on stderr first, with how long it should take
+(:mod:`._notice`).
 
 Without a C compiler malinv falls back to CasADi's virtual machine: the same numbers,
 much slower, with a warning.
@@ -33,7 +34,7 @@ from pathlib import Path
 import casadi as ca
 
 from ..errors import MalinvWarning
-from . import _abi, model
+from . import _abi, _notice, model
 
 PREFIX = _abi.PREFIX
 _FLAGS = ("-O1", "-fPIC")
@@ -136,10 +137,14 @@ def _generated_source(functions: list[ca.Function], name: str) -> str:
     return gen.dump()
 
 
+def _unit_count() -> int:
+    return max(1, min(MAX_UNITS, os.cpu_count() or 1))
+
+
 def sources() -> dict[str, str]:
     """The library's C translation units by file name: the generated model code, in
     groups, and the driver behind the header written from :mod:`._abi`."""
-    count = max(1, min(MAX_UNITS, os.cpu_count() or 1))
+    count = _unit_count()
     out = {
         f"model_{k}.c": _generated_source(group, f"model_{k}.c")
         for k, group in enumerate(_units(count))
@@ -157,10 +162,17 @@ def _compile(target: Path, compiler: str) -> bool:
 
     target.parent.mkdir(parents=True, exist_ok=True)
     with open(target.with_suffix(".lock"), "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)  # one builder; the others wait, then load
+        try:  # one builder; the others say so, wait, then load
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            with _notice.Build(target.parent, _unit_count(), waiting=True):
+                fcntl.flock(lock, fcntl.LOCK_EX)
         if target.is_file():
             return False
-        with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
+        with (
+            _notice.Build(target.parent, _unit_count()),
+            tempfile.TemporaryDirectory(dir=target.parent) as tmp,
+        ):
             objects, jobs = [], []
             units = sources()
             for name in ["driver.c", *(n for n in units if n != "driver.c")]:
