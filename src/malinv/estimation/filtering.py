@@ -52,7 +52,7 @@ from ..io.sources import is_stdin
 from ..io.track import Track, read_track
 from ..parameters import TWO_PI
 from ..presentation.reports import filter_report
-from . import logs, ukf
+from . import logs, lsq, ukf
 from .pipeline import Outcome, Prepared, check_control, finish, prepare
 from .result import FitResult
 from .search import STAGES
@@ -78,6 +78,7 @@ NOISE_ITERATIONS = 3  # second passes at most, until the noise they assume is th
 NOISE_TOLERANCE = 0.02
 MAX_REPEATS = 3  # first passes re-run from their own end while inconsistent
 FIRST_PASS_STRIDE = 2  # the first pass only finds the neighbourhood: every other sample
+TRUST_ITERATIONS = 3  # local-fit steps before a pass's estimate is judged again
 NOISE_SLACK = 1.1  # the noise from a track's differences is within 10% of its residuals'
 # The filter's integration: up to 0.3 rad of body turn a substep (the fit's 0.15 keeps a
 # track within 1e-9 in; this keeps it within 2e-8 in, a millionth of a 0.02 in camera's
@@ -283,11 +284,26 @@ def _judged(prep: Prepared, values: dict[str, float]) -> tuple[float, bool]:
     search would take it for the global optimum (:meth:`Search.trusted`:
     it describes the track and leaves no wobble of another basin). A pass in a wrong
     basin of the spin can keep its innovations in band: its residuals are only a few
-    percent larger, but they hold the true motion's wobble."""
+    percent larger, but they hold the true motion's wobble.
+
+    The trust test is the fit's, made at a least-squares optimum: when the pass's own
+    estimate fails it, it is judged again after ``TRUST_ITERATIONS`` steps of the local
+    fit from there (which stay in the basin). At low spin the first pass ends a few of
+    its standard deviations from the optimum, and the missile's wide swing then leaves a
+    line in the residuals that failed the test in half the tracks at 0 rev/s (each
+    failure cost the filter six more passes)."""
     problem, s = prep.problem, prep.search
     x = problem.vector(values)
     r = problem.residual(x)
-    return float(r @ r), s.trusted(r, s.verdict(r, x))
+    rss = float(r @ r)
+    if s.trusted(r, s.verdict(r, x)):
+        return rss, True
+    try:
+        sol = lsq.solve(problem.residual, problem.residual_and_jacobian, x, s.lower, s.upper,
+                        max_iterations=TRUST_ITERATIONS)  # fmt: skip
+    except FloatingPointError:
+        return rss, False
+    return rss, s.trusted(sol.residual, s.verdict(sol.residual, sol.x))
 
 
 @dataclass(frozen=True)
