@@ -38,6 +38,9 @@ MIN_CORRELATION = 0.03
 NOISE_RATIO = 1.2
 NUMERICAL_RMS_M = 2.54e-10  # 1e-8 in: ten times the integrator's tolerance
 MAX_LAGS = 20
+# Lag-1 autocorrelation up to which correlated residuals may be the camera's AR(1)
+# noise; beyond, they are smooth: a miss of the model, or a drift.
+CAMERA_MAX_CORRELATION = 0.95
 
 
 @dataclass(frozen=True)
@@ -99,6 +102,29 @@ def autocorrelation(r: np.ndarray, lags: int) -> np.ndarray:
     if denom <= 0:
         return np.zeros(lags)
     return np.array([float(r[k:] @ r[:-k]) for k in range(1, lags + 1)]) / denom
+
+
+def prewhitened(
+    residual: np.ndarray, n_samples: int, largest: float = CAMERA_MAX_CORRELATION
+) -> np.ndarray:
+    """The residuals (x rows then y rows) with their AR(1) part taken out:
+    ``(r[k] - rho r[k-1]) / sqrt(1 - rho^2)``, ``rho`` their mean lag-1
+    autocorrelation (clipped to ``largest``), the first sample of each kept; white
+    noise of the same variance when the camera's noise is AR(1), and near the
+    residuals themselves when they are white. A periodic residue stays a line of the
+    same height against the noise left beside it; a smooth residual (a model's miss)
+    stays correlated, and a random walk keeps the part beyond ``largest``."""
+    rx, ry = residual[:n_samples], residual[n_samples:]
+    if n_samples < 3:
+        return residual
+    rho = 0.5 * float(autocorrelation(rx, 1)[0] + autocorrelation(ry, 1)[0])
+    rho = min(max(rho, -largest), largest)
+    gain = 1.0 / math.sqrt(1.0 - rho**2)
+    out = np.empty_like(residual)
+    for r, w in ((rx, out[:n_samples]), (ry, out[n_samples:])):
+        w[0] = r[0]
+        np.multiply(np.subtract(r[1:], rho * r[:-1]), gain, out=w[1:])
+    return out
 
 
 def ljung_box(series: tuple[np.ndarray, ...], lags: int) -> tuple[float, float, float]:

@@ -282,7 +282,9 @@ def finish(prep: Prepared, outcome: Outcome, started: float) -> FitResult:
         # are not determined: one on a bound of its search is no sign that the model
         # fails.
         fit_ok = s.verdict(residual, problem.vector(values_hat), ("alpha", *THRUST_ONLY))
-    advice = () if fit_ok.ok else _advice(prep, residual, values_hat)
+    advice = ()
+    if not fit_ok.ok:
+        advice = _noise_advice(prep, residual, fit_ok) or _advice(prep, residual, values_hat)
     not_determined = set(unc.no_effect)
     for group in unc.confounded:
         not_determined.update(group)
@@ -319,6 +321,18 @@ def finish(prep: Prepared, outcome: Outcome, started: float) -> FitResult:
 MAX_NAMED_OUTLIERS = 5
 ADVICE_SIGMAS = 5.0
 ADVICE_STAGES = (0, 1)  # an offset or a delay of a clear signal shows on the fast path
+
+
+def _noise_advice(prep: Prepared, residual: np.ndarray, verdict) -> tuple[str, ...]:
+    """Correlated camera noise, when the residuals fail only for being correlated and
+    pass every check once prewhitened (:meth:`Search.prewhitened_verdict`): no offset or
+    delay mends that, so the search for one is not run. Else empty."""
+    if verdict.on_bound or not prep.search.prewhitened_verdict(residual).ok:
+        return ()
+    return (
+        f"camera noise correlated in time (AR(1), lag-1 autocorrelation "
+        f"{verdict.lag1_correlation:.2f}: the residuals are white once it is taken out)",
+    )
 
 
 def _advice(prep: Prepared, residual: np.ndarray, values: dict[str, float]) -> tuple[str, ...]:

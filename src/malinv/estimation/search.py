@@ -211,6 +211,18 @@ class Search:
             self.length_unit,
         )  # fmt: skip
 
+    def prewhitened_verdict(self, residual: np.ndarray) -> goodness.Goodness:
+        """Goodness of fit of the residuals (m) with their AR(1) part taken out
+        (:func:`goodness.prewhitened`): it passes when they are correlated camera noise,
+        and fails as the raw residuals do when the model misses part of the motion (a
+        smooth residual prewhitened is still correlated, a line still a line)."""
+        p = self.problem
+        white = goodness.prewhitened(residual, p.n)
+        dof = max(2 * p.n - len(p.free), 1)
+        sigma = math.sqrt(float(white @ white) / dof)
+        return goodness.assess(p.t, white, p.n, dof, sigma, self.stated_noise, (),
+                               self.length_m, self.length_unit)  # fmt: skip
+
     def trusted(self, residual: np.ndarray, verdict: goodness.Goodness) -> bool:
         """Whether an estimate (its ``residual``, m) can be taken for the global optimum.
 
@@ -219,8 +231,12 @@ class Search:
         noise variances. So the estimate is trusted when it describes the track, its
         residual shows no line even at the loose ``TRUST_LINE_P``, and its own wobble
         (which a wrong basin would leave behind) holds at least ``WOBBLE_TRUST``
-        noise variances.
+        noise variances. Residuals that fail only for being correlated are judged
+        again prewhitened (:func:`goodness.prewhitened`): correlated camera noise
+        (AR(1)) is no wrong basin.
         """
+        if not verdict.ok and not verdict.on_bound and verdict.whiteness_p is not None:
+            verdict = self.prewhitened_verdict(residual)
         if not verdict.ok or (verdict.line_p is not None and verdict.line_p < TRUST_LINE_P):
             return False
         p = self.problem
