@@ -11,7 +11,10 @@ times, in one run:
 - ``fit_many(workers=2)``, a new pool each time (start-up included);
 - ``fit_many`` on a pool that is already running (warm);
 - a worker's first fit: a new Python process importing malinv and fitting one log
-  (the compiled model in the on-disk cache).
+  (the compiled model in the on-disk cache);
+- ``fit_many(workers=1)`` (``malinv batch --jobs 1``) per log against one worker of
+  ``fit_many(workers=2)`` (twice the wall time per log of the two), both on the machine
+  as it is and with a CPU burner process beside it (``busy.py``).
 
 Targets: 2 workers at least 1.8 times the serial rate warm and 1.6 times with the
 start-up; the first fit at most 1 s; the serial batch's overhead over the plain loop
@@ -35,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from busy import each_mode
 from docblock import replace_block
 
 DOC = Path(__file__).parents[1] / "docs" / "benchmarks.md"
@@ -42,6 +46,7 @@ REPEATS = 3
 WARM_TARGET, COLD_TARGET = 1.8, 1.6
 FIRST_FIT_TARGET_S = 1.0
 OVERHEAD_TARGET = 0.05
+JOBS_SLACK = 1.1
 
 
 def make_lot(folder: Path, n: int) -> list[Path]:
@@ -111,6 +116,13 @@ def main(argv: list[str] | None = None) -> int:
             out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                                  check=True, env=dict(os.environ))  # fmt: skip
             first.append(float(out.stdout.strip()))
+
+        def jobs(mode: str) -> tuple[float, float]:
+            one, _ = _best(lambda: batch.fit_many(paths, workers=1).rows)
+            two, _ = _best(lambda: batch.fit_many(paths, workers=2).rows)
+            return one, two
+
+        by_mode, note = each_mode(jobs)
     same = _stable(cold_rows) == _stable(rows) == _stable(warm_rows)
     warm, cold = t_serial / t_warm, t_serial / t_cold
     overhead = t_serial / plain - 1.0
@@ -139,6 +151,18 @@ def main(argv: list[str] | None = None) -> int:
         f"A worker's first fit (a new process: import malinv, load the cached model, fit one "
         f"log): median {first_s:.2f} s of {REPEATS}: {verdict(first_s <= FIRST_FIT_TARGET_S)} "
         f"(<= {FIRST_FIT_TARGET_S:g} s)",
+        "",
+        "`--jobs 1` against one worker of `--jobs 2` (start-up included; a worker of two "
+        f"takes twice the wall time per log of the pair); {note}:",
+        "",
+        "| machine | --jobs 1 per log [ms] | one worker of --jobs 2 per log [ms] | ratio | "
+        "target <= 1.1 |",
+        "|---|---:|---:|---:|---|",
+        *(
+            f"| {mode} | {1e3 * one / n:.1f} | {2e3 * two / n:.1f} | {one / (2 * two):.2f} | "
+            f"{'PASS' if one / (2 * two) <= JOBS_SLACK else 'FAIL'} |"
+            for mode, (one, two) in by_mode.items()
+        ),
     ]
     text = "\n".join(lines)
     print(text)

@@ -11,12 +11,20 @@ in one run:
   (the same equations in numpy, ``solve_ivp`` DOP853, rtol 1e-10, atol 1e-12),
   started *near the truth* (each parameter off by 0.1%): the local job alone, which
   the baseline cannot do without being handed a start;
+- the same fit on tracks with AR(1) camera noise (the same marginal sd) against the
+  white track's fit;
+- the physical limit: the cost of one model pass with sensitivities (and without),
+  and the passes a local fit from the truth needs, against the no-guess fit;
 - the command line ``malinv fit TRACK.csv`` as a subprocess (warm model cache),
   median wall time; and where the in-process time goes.
 
-Targets: the no-guess fit at least 100 times faster than the baseline (aim 300), with
-estimates within 0.1 standard errors of the baseline's; the command line at most 1 s
-(aim 0.5 s). A missed target is reported, not an error.
+Each in-process figure is measured twice (``busy.py``): on the machine as it is, and
+with a CPU burner process beside it; the ratios are within one mode.
+
+Targets: the no-guess fit at least 100 times faster than the baseline with a busy core
+(aim 300), with estimates within 0.1 standard errors of the baseline's; an AR(1) track
+at most 2 times the white one's time; the command line at most 1 s (aim 0.5 s). A
+missed target is reported, not an error.
 
 The table is printed and written into ``docs/benchmarks.md`` between its
 ``bench_fit`` markers.
@@ -38,10 +46,13 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from baseline import baseline_simulate
+from busy import MODES, each_mode
 from docblock import replace_block
-from malinv import fit, load_missile, simulate
+from malinv import Track, fit, load_missile, simulate
 from malinv.dynamics.simulation import Setup
 from malinv.estimation import lsq, scan
+from malinv.estimation.fitting import local_fit
+from malinv.estimation.problem import TrackProblem
 from malinv.io.track import write_track
 
 NOISE_IN = 0.02
@@ -55,6 +66,9 @@ CLI_REPEATS = 7
 SPEED_TARGET, SPEED_AIM = 100.0, 300.0
 CLI_TARGET_S, CLI_AIM_S = 1.0, 0.5
 AGREE_STDERR = 0.1
+AR1_RHOS = (0.5, 0.9)
+AR1_TARGET = 2.0
+PASS_REPEATS = 15
 DOC = Path(__file__).parents[1] / "docs" / "benchmarks.md"
 
 
@@ -144,19 +158,78 @@ def cli_times(track) -> tuple[float, float, float]:
         return statistics.median(fits), statistics.median(bare), statistics.median(imports)
 
 
-def main(argv: list[str] | None = None) -> int:
-    write_doc = "--no-doc" not in (argv if argv is not None else sys.argv[1:])
+def ar1_track(run, rho: float, seed: int) -> Track:
+    """The run's track with stationary AR(1) noise of marginal sd NOISE_IN on x and y."""
+    from scipy.signal import lfilter
+
+    clean = run.to_track(0.0)
+    e = np.random.default_rng(seed).normal(0.0, NOISE_IN * 0.0254, (2, len(clean.t)))
+    for j in range(2):
+        e[j, 1:], _ = lfilter([math.sqrt(1 - rho**2)], [1.0, -rho], e[j, 1:], zi=[rho * e[j, 0]])
+    return Track(clean.t.copy(), clean.x + e[0], clean.y + e[1], "in")
+
+
+def physical_limit(track, truth: dict) -> dict[str, float]:
+    """One model pass with and without sensitivities (best of PASS_REPEATS) at the
+    truth, and the passes a local fit from the truth needs (counted)."""
     setup = Setup(load_missile("report-typical"))
-    rows = [
-        "| case | malinv no-guess fit [ms] | baseline from near the truth [s] | ratio | "
-        "target >= 100 (aim 300) | max difference [stderr] |",
-        "|---|---:|---:|---:|---|---:|",
-    ]
-    first_track = None
+    free = ["alpha", "phase", "spin"]
+    problem = TrackProblem(setup, track.t, track.x, track.y, free, _values(track, truth))
+    x = problem.vector(problem.values)
+
+    def best(fn) -> float:
+        fn()
+        times = []
+        for _ in range(PASS_REPEATS):
+            begin = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - begin)
+        return min(times)
+
+    counts = {"residual": 0, "jacobian": 0}
+    res, jac = TrackProblem.residual, TrackProblem.residual_and_jacobian
+
+    def counted(key, fn):
+        def wrapper(self, *args):
+            counts[key] += 1
+            return fn(self, *args)
+
+        return wrapper
+
+    TrackProblem.residual = counted("residual", res)
+    TrackProblem.residual_and_jacobian = counted("jacobian", jac)
+    try:
+        local_fit(track, truth)
+        local = dict(counts)
+        counts.update(residual=0, jacobian=0)
+        fit(track)
+        full = dict(counts)
+    finally:
+        TrackProblem.residual, TrackProblem.residual_and_jacobian = res, jac
+    return {
+        "jacobian_s": best(lambda: problem.residual_and_jacobian(x)),
+        "residual_s": best(lambda: problem.residual(x)),
+        "local_jacobians": local["jacobian"], "local_residuals": local["residual"],
+        "fit_jacobians": full["jacobian"], "fit_residuals": full["residual"],
+    }  # fmt: skip
+
+
+def _values(track, truth: dict) -> dict[str, float]:
+    from malinv.estimation.problem import resolve_parameters
+
+    _, values = resolve_parameters(track, (), None, load_missile("report-typical").unbalance)
+    values.update(truth)
+    return values
+
+
+def measure(mode: str, setup: Setup) -> dict:
+    """Every in-process figure of the benchmark, on the machine in ``mode``."""
+    out: dict = {"cases": [], "ar1": []}
+    first = None
     for label, alpha, phase, spin, seed in CASES:
         truth = {"alpha": alpha, "phase": phase, "spin": spin}
-        track = simulate("report-typical", alpha, phase, spin).to_track(NOISE_IN, seed)
-        first_track = first_track or track
+        run = simulate("report-typical", alpha, phase, spin)
+        track = run.to_track(NOISE_IN, seed)
         seconds, result = malinv_fit(track)
         base_s, base_x = baseline_fit(track, setup, truth)
         diff = max(
@@ -164,15 +237,73 @@ def main(argv: list[str] | None = None) -> int:
                 else result.value(n) - base_x[k]) / result.parameters[n].stderr
             for k, n in enumerate(("alpha", "phase", "spin"))
         )  # fmt: skip
-        ratio = base_s / seconds
-        verdict = "PASS" if ratio >= SPEED_TARGET and diff <= AGREE_STDERR else "FAIL"
-        verdict += " (aim met)" if ratio >= SPEED_AIM else ""
-        rows.append(
-            f"| {label} | {1e3 * seconds:.1f} | {base_s:.2f} | {ratio:.0f} | {verdict} | "
-            f"{diff:.3f} |"
+        out["cases"].append((label, seconds, base_s, diff))
+        if first is None:
+            first = (run, track, truth, seconds)
+    run, track, truth, white_s = first
+    for rho in AR1_RHOS:
+        seconds, result = malinv_fit(ar1_track(run, rho, 11))
+        out["ar1"].append((rho, seconds, white_s, result.value("alpha")))
+    out["limit"] = physical_limit(track, truth)
+    out["white_s"] = white_s
+    out["parts"] = breakdown(track)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    write_doc = "--no-doc" not in (argv if argv is not None else sys.argv[1:])
+    setup = Setup(load_missile("report-typical"))
+    found, note = each_mode(lambda mode: measure(mode, setup))
+    rows = [
+        "| case | machine | malinv no-guess fit [ms] | baseline from near the truth [s] | "
+        "ratio | target >= 100 busy (aim 300) | max difference [stderr] |",
+        "|---|---|---:|---:|---:|---|---:|",
+    ]
+    for k, (label, *_rest) in enumerate(CASES):
+        for mode in MODES:
+            _, seconds, base_s, diff = found[mode]["cases"][k]
+            ratio = base_s / seconds
+            target = SPEED_TARGET if mode == "busy" else 0.0
+            verdict = "PASS" if ratio >= target and diff <= AGREE_STDERR else "FAIL"
+            verdict += " (aim met)" if ratio >= SPEED_AIM else ""
+            rows.append(
+                f"| {label} | {mode} | {1e3 * seconds:.1f} | {base_s:.2f} | {ratio:.0f} | "
+                f"{verdict} | {diff:.3f} |"
+            )
+    ar1 = [
+        "| camera noise | machine | fit [ms] | white track's fit [ms] | ratio | target <= 2 |",
+        "|---|---|---:|---:|---:|---|",
+    ]
+    for k, rho in enumerate(AR1_RHOS):
+        for mode in MODES:
+            _, seconds, white_s, _ = found[mode]["ar1"][k]
+            ratio = seconds / white_s
+            ar1.append(
+                f"| AR(1), lag-1 correlation {rho:g} | {mode} | {1e3 * seconds:.1f} | "
+                f"{1e3 * white_s:.1f} | {ratio:.2f} | "
+                f"{'PASS' if ratio <= AR1_TARGET else 'FAIL'} |"
+            )
+    limit = [
+        "| machine | pass with sensitivities [ms] | plain pass [ms] | local fit from the truth "
+        "[passes with / without] | its floor [ms] | no-guess fit [passes with / without] | "
+        "no-guess fit [ms] | fit / floor |",
+        "|---|---:|---:|---|---:|---|---:|---:|",
+    ]
+    for mode in MODES:
+        lim, white_s = found[mode]["limit"], found[mode]["white_s"]
+        floor = (
+            lim["local_jacobians"] * lim["jacobian_s"] + lim["local_residuals"] * lim["residual_s"]
         )
-    parts = breakdown(first_track)
-    cli_fit, cli_bare, cli_import = cli_times(first_track)
+        limit.append(
+            f"| {mode} | {1e3 * lim['jacobian_s']:.2f} | {1e3 * lim['residual_s']:.2f} | "
+            f"{lim['local_jacobians']} / {lim['local_residuals']} | {1e3 * floor:.1f} | "
+            f"{lim['fit_jacobians']} / {lim['fit_residuals']} | {1e3 * white_s:.1f} | "
+            f"{white_s / floor:.1f} |"
+        )
+    parts = found["quiet"]["parts"]
+    cli_fit, cli_bare, cli_import = cli_times(
+        simulate("report-typical", *CASES[0][1:4]).to_track(NOISE_IN, CASES[0][4])
+    )
     import casadi
     import scipy
 
@@ -182,17 +313,29 @@ def main(argv: list[str] | None = None) -> int:
         f"malinv {malinv.__version__}, Python {platform.python_version()}, numpy "
         f"{np.__version__}, scipy {scipy.__version__}, casadi {casadi.__version__}, "
         f"{os.cpu_count()} CPUs; tracks 0-1.2 s at 1 kHz, noise {NOISE_IN} in; malinv "
-        f"median of {REPEATS} warm runs, baseline one run",
+        f"median of {REPEATS} warm runs, baseline one run; {note}",
         "",
         *rows,
         "",
-        f"Where the no-guess fit's time goes (first case, {1e3 * parts['total']:.1f} ms):",
+        "Correlated camera noise (the first case's track with AR(1) noise of the same "
+        "marginal sd), against the white track's fit in the same mode:",
+        "",
+        *ar1,
+        "",
+        "The physical limit (first case): a local fit from the truth needs the passes "
+        "below, a pass with sensitivities costing what is shown (best of "
+        f"{PASS_REPEATS}); the no-guess fit's passes include the search's coarse ones "
+        "(about 1e-7 of the track, cheaper):",
+        "",
+        *limit,
+        "",
+        f"Where the no-guess fit's time goes (first case, quiet, {1e3 * parts['total']:.1f} ms):",
         "",
         "| part | ms |",
         "|---|---:|",
         *(f"| {k} | {1e3 * v:.1f} |" for k, v in parts.items() if k != "total"),
         "",
-        f"Command line `malinv fit TRACK.csv` (subprocess, warm cache): median "
+        f"Command line `malinv fit TRACK.csv` (subprocess, warm cache, quiet): median "
         f"{cli_fit:.2f} s of {CLI_REPEATS}: "
         f"{'PASS' if cli_fit <= CLI_TARGET_S else 'FAIL'} (<= {CLI_TARGET_S:g} s"
         f"{', aim met' if cli_fit <= CLI_AIM_S else ''}); of which the interpreter and "
