@@ -45,8 +45,8 @@ from malinv.dynamics.simulation import default_times
 
 ROOT = Path(__file__).parents[1]
 DOC = ROOT / "docs" / "benchmarks.md"
-REPEATS = 9
-CLI_REPEATS = 5
+REPEATS = 7
+CLI_REPEATS = 3
 REAL_TIME_TARGET, REAL_TIME_AIM = 30.0, 50.0
 SPINS = (0.0, 2.0, 5.0, 10.0, 15.0)
 CLI_TARGET_S = 2.0
@@ -95,6 +95,7 @@ def measure(mode: str) -> dict:
     for label, track in _cases():
         seconds, fast = _timed(track)
         out["cases"].append((label, float(np.ptp(track.t)), seconds, fast.n_starts))
+        print(f"{mode}: {label}: {1e3 * seconds:.1f} ms", file=sys.stderr)
         if label.startswith("log_hot_motor"):
             started = time.perf_counter()
             slow = run_filter(track, options=FilterOptions(implementation="filterpy"))

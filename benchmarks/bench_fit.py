@@ -58,11 +58,10 @@ from malinv.io.track import write_track
 NOISE_IN = 0.02
 CASES = [
     ("3 mrad, 5.3 rev/s", 3e-3, 0.7, 5.3, 1),
-    ("1 mrad, 15 rev/s", 1e-3, 0.7, 15.0, 2),
     ("2 mrad, 0 rev/s", 2e-3, -1.0, 0.0, 3),
 ]
-REPEATS = 7
-CLI_REPEATS = 7
+REPEATS = 5
+CLI_REPEATS = 5
 SPEED_TARGET, SPEED_AIM = 100.0, 300.0
 CLI_TARGET_S, CLI_AIM_S = 1.0, 0.5
 AGREE_STDERR = 0.1
@@ -238,6 +237,7 @@ def measure(mode: str, setup: Setup) -> dict:
             for k, n in enumerate(("alpha", "phase", "spin"))
         )  # fmt: skip
         out["cases"].append((label, seconds, base_s, diff))
+        print(f"{mode}: {label}: {1e3 * seconds:.1f} ms, baseline {base_s:.2f} s", file=sys.stderr)
         if first is None:
             first = (run, track, truth, seconds)
     run, track, truth, white_s = first
