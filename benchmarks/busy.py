@@ -30,8 +30,13 @@ def machine(mode: str) -> Iterator[None]:
     if mode == "quiet":
         yield
         return
+    # It spins until its parent goes, so a benchmark killed mid-run leaves none behind.
     burner = subprocess.Popen(
-        [sys.executable, "-c", "while True:\n    pass"],
+        [
+            sys.executable,
+            "-c",
+            "import os\nparent = os.getppid()\nwhile os.getppid() == parent:\n    pass",
+        ],
         stdin=subprocess.DEVNULL,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
