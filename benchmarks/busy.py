@@ -35,7 +35,8 @@ def machine(mode: str) -> Iterator[None]:
         [
             sys.executable,
             "-c",
-            "import os\nparent = os.getppid()\nwhile os.getppid() == parent:\n    pass",
+            "import os, sys\nwhile os.getppid() == int(sys.argv[1]):\n    pass",
+            str(os.getpid()),
         ],
         stdin=subprocess.DEVNULL,
         stdout=subprocess.DEVNULL,
