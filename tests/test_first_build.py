@@ -7,6 +7,7 @@ from __future__ import annotations
 import fcntl
 import io
 import json
+import re
 import threading
 import time
 
@@ -45,7 +46,8 @@ def test_a_cold_cache_says_what_it_builds_before_generating_any_code(cold_cache,
     line = seen[0]
     assert line.count("\n") == 1 and line.endswith("\n")  # one line, not a terminal
     assert line.startswith("malinv: building the compiled model once for this version")
-    assert str(cold_cache) in line and " s on " in line and "cores at load" in line
+    assert str(cold_cache) in line
+    assert re.search(r": about \d+ (s|min) on \d+ cores at load \d+\.\d, as ", line)
     assert stderr.getvalue() == line  # no elapsed count or summary off a terminal
     assert not (cold_cache / _notice.RECORD).exists()  # a failed build records nothing
 
