@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.stats import binom
 
 import malinv
 from malinv import batch
@@ -70,7 +71,10 @@ def test_weak_signals_intervals_cover(spin):
         alpha, track = _weak(spin, 4.0, 100 + seed)
         ci = malinv.fit(track).parameters["alpha"].ci95
         covered.append(ci[0] <= alpha <= ci[1])
-    assert sum(covered) >= 11  # at least 95% of 12, allowing one miss
+    # A 95% coverage gives fewer than 8 of 12 in 0.03% of runs (a 90% one in 0.4%, an
+    # 80% one in 7%): this catches intervals that hardly cover; the coverage itself is
+    # measured on 40 tracks a case by benchmarks/study_ambiguity.py (docs/detection.md).
+    assert sum(covered) >= binom.ppf(1e-3, len(covered), 0.95)
 
 
 @pytest.fixture(scope="module")
