@@ -50,7 +50,7 @@ from ..errors import ComputationError, IncompleteTrack, InputError
 from ..io.columns import ColumnMap, as_column_map
 from ..io.sources import is_stdin
 from ..io.track import Track, read_track
-from ..parameters import TWO_PI
+from ..parameters import MAX_CG_OFFSET_M, MAX_TILT_RAD, TWO_PI, is_length
 from ..presentation.reports import filter_report
 from . import logs, ukf
 from .pipeline import Outcome, Prepared, check_control, finish, prepare
@@ -68,6 +68,12 @@ ALPHA_PRIOR_RAD = 0.01
 IGNITION_PRIOR_S = 0.003  # the scan's grid is 5 ms
 SCALE_PRIOR = 0.1
 OFFSET_PRIOR_M = 0.01
+# The unbalance's prior (zero mean, or the missile file's [unbalance]): what a balancing
+# machine leaves, widely: 0.02 in of CG offset and 0.2 mrad of principal-axis tilt. It
+# stays in the final estimate (the only prior that does): where the track cannot tell
+# static from dynamic unbalance apart, it holds the combination the data leave open.
+CG_OFFSET_PRIOR_M = 0.02 * 0.0254
+TILT_PRIOR_RAD = 2e-4
 ATTITUDE_PRIOR_RAD = 1e-9  # the stand starts at rest: these are known
 RATE_PRIOR_RAD_S = 1e-8
 FIXED_PRIOR = 1e-9  # relative sd of a fixed parameter's state
@@ -106,6 +112,9 @@ class FilterOptions:
     control
         The integrator's step control (``FILTER_CONTROL``: coarser than the fit's, and
         still a millionth of the camera noise).
+    cg_offset_prior_m, tilt_prior_rad
+        The prior standard deviations of the free unbalance (m of CG offset, rad of
+        tilt), about the missile file's ``[unbalance]`` (zero when it has none).
     """
 
     passes: int = 2
@@ -114,6 +123,13 @@ class FilterOptions:
     tuning: ukf.Tuning = field(default_factory=ukf.Tuning)
     implementation: str = "compiled"
     control: StepControl = FILTER_CONTROL
+    cg_offset_prior_m: float = CG_OFFSET_PRIOR_M
+    tilt_prior_rad: float = TILT_PRIOR_RAD
+
+    def unbalance_sd(self) -> dict[str, float]:
+        """The unbalance's prior standard deviations by name (SI)."""
+        cg, tilt = self.cg_offset_prior_m, self.tilt_prior_rad
+        return {"cg_offset_x": cg, "cg_offset_y": cg, "tilt_x": tilt, "tilt_y": tilt}
 
 
 @dataclass(frozen=True)
@@ -249,6 +265,12 @@ def _checked(options: object) -> FilterOptions:
         )
     limits.Range("process-noise floor", 0.0, 1.0, "1").check(tuning.floor, src,
                                                              "options.tuning.floor")  # fmt: skip
+    limits.Range("CG offset prior", 0.0, MAX_CG_OFFSET_M, "m", lo_open=True).check(
+        options.cg_offset_prior_m, src, "options.cg_offset_prior_m"
+    )
+    limits.Range("tilt prior", 0.0, MAX_TILT_RAD, "rad", lo_open=True).check(
+        options.tilt_prior_rad, src, "options.tilt_prior_rad"
+    )
     check_control(options.control, src, "options.control")
     if options.control is None:
         raise InputError(src, "options.control", "expected a StepControl, got None")
@@ -257,12 +279,6 @@ def _checked(options: object) -> FilterOptions:
 
 def _check_free(problem) -> None:
     free = set(problem.free)
-    unbalance = [n for n in problem.free if n in ukf.UNBALANCE]
-    if unbalance:
-        raise InputError(
-            "filter", "free", f"the filter does not estimate the unbalance yet "
-            f"({', '.join(unbalance)}): fix it (the missile file's [unbalance]), or use malinv fit",
-        )  # fmt: skip
     if ("alpha" in free) != ("phase" in free):
         raise InputError(
             "filter", "free", "the filter estimates alpha and phase together (as alpha cos "
@@ -299,10 +315,12 @@ class _Prior:
 def _layout(prep: Prepared) -> ukf.Layout:
     p = prep.problem
     extras = tuple(e for e in ukf.EXTRAS if e in p.free)
-    if not p.setup.ideal and "spin" in p.free:
-        extras += ("spin",)  # roll damping or friction: omega_z is not the initial spin
     fixed = tuple(float(p.values[e]) for e in ukf.EXTRAS)
-    return ukf.Layout(extras, fixed)  # type: ignore[arg-type]
+    layout = ukf.Layout(extras, fixed)  # type: ignore[arg-type]
+    if (not p.setup.ideal or layout.unbalanced()) and "spin" in p.free:
+        # Roll damping, friction or unbalance: omega_z is not the initial spin.
+        layout = ukf.Layout((*extras, "spin"), fixed)
+    return layout
 
 
 def _prior(
@@ -335,8 +353,11 @@ def _prior(
     return _Prior(x0, P0)
 
 
-def _first_sd(centre: dict[str, float]) -> dict[str, float]:
+def _first_sd(centre: dict[str, float], unbalance: dict[str, float]) -> dict[str, float]:
+    """The first pass's prior standard deviations (SI) about ``centre``; ``unbalance``
+    those of the unbalance (:meth:`FilterOptions.unbalance_sd`)."""
     return {
+        **unbalance,
         "spin": max(SPIN_PRIOR_REV_S, SPIN_PRIOR_FRACTION * abs(centre["spin"])),
         "alpha": ALPHA_PRIOR_RAD,
         "ignition_time": IGNITION_PRIOR_S,
@@ -386,7 +407,7 @@ def _history(prep: Prepared, layout: ukf.Layout, result_pass: ukf.Pass,
     sd = {"alpha": np.sqrt(var_a), "phase": np.sqrt(var_p), "spin": np.sqrt(P[:, 5, 5]) / TWO_PI}
     for name in layout.extras:
         i = layout.index(name)
-        scale = 1.0 / length if name.startswith("offset") else 1.0
+        scale = 1.0 / length if is_length(name) else 1.0
         values[name], sd[name] = x[:, i] * scale, np.sqrt(P[:, i, i]) * scale
     keep = [n for n in free if n in values]
     S = result_pass.S
@@ -483,6 +504,9 @@ def filter(
         return done
 
     priors: dict[int, _Prior] = {}
+    unbalance_sd = opts.unbalance_sd()
+    # The unbalance's prior, kept in the final estimate: mean the missile file's.
+    kept = {n: (problem.values[n], unbalance_sd[n]) for n in layout.extras if n in ukf.UNBALANCE}
 
     fixed_values = dict(problem.values)
     stride = FIRST_PASS_STRIDE if opts.passes == 2 else 1
@@ -500,7 +524,7 @@ def filter(
         for centre in _starts(prep, max(1, opts.starts), stage):
             n_passes += 1
             try:
-                p1 = one_pass(centre, _first_sd(centre), sigma, stride)
+                p1 = one_pass(centre, _first_sd(centre, unbalance_sd), sigma, stride)
             except ComputationError as exc:  # this start cannot follow the log: the next
                 failure = failure or exc
                 continue
@@ -523,7 +547,7 @@ def filter(
         if _consistent(p_final, _nis_scale(prep, sigma, rss)):
             break
         centre = dict(centre, **{k: v1[k] for k in ("alpha", "phase", "spin", *layout.extras)})
-        p_final = one_pass(centre, _first_sd(centre), sigma, stride)
+        p_final = one_pass(centre, _first_sd(centre, unbalance_sd), sigma, stride)
         n_passes, n_steps = n_passes + 1, n_steps + p_final.n_steps
         v1, C1, names1 = _estimates(layout, p_final.x_end, p_final.P_end, fixed_values)
         rss = _rss(prep, v1)
@@ -532,7 +556,7 @@ def filter(
     if opts.passes == 2:
         if prep.stated_noise is None and _consistent(p_final):
             sigma = _left_sigma(prep, rss)  # rss is v1's
-        wide = _first_sd(centre)
+        wide = _first_sd(centre, unbalance_sd)
         sd1 = dict(zip(names1, np.sqrt(np.clip(np.diag(C1), 0.0, None)), strict=True))
         sd2 = {k: min(wide[k], opts.recentre * sd1[k]) if k in sd1 else wide[k] for k in wide}
         sd2["alpha"] = min(wide["alpha"], opts.recentre * _ab_sd(p_final))
@@ -549,7 +573,7 @@ def filter(
             sigma = left
     x_end, P_end = p_final.x_end, p_final.P_end
     if opts.passes == 2:
-        x_end, P_end = _without_prior(layout, problem.free, priors[id(p_final)], x_end, P_end)
+        x_end, P_end = _without_prior(layout, problem.free, priors[id(p_final)], x_end, P_end, kept)
     values, cov, names = _estimates(layout, x_end, P_end, fixed_values)
     if opts.passes == 2:
         summaries.append(_pass_summary(v1["spin"], p_final, values))
@@ -784,22 +808,34 @@ def _theta(layout: ukf.Layout, free: tuple[str, ...]) -> list[int]:
     return idx
 
 
-def _without_prior(layout: ukf.Layout, free: tuple[str, ...], prior: _Prior, x: np.ndarray,
-                   P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def _without_prior(
+    layout: ukf.Layout,
+    free: tuple[str, ...],
+    prior: _Prior,
+    x: np.ndarray,
+    P: np.ndarray,
+    kept: dict[str, tuple[float, float]] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """The free parameters' estimate and covariance from the data alone: the pass's
     prior information on them subtracted (information form, exact for a linear
-    model)."""
+    model), but for the priors ``kept`` (name: mean, sd; the unbalance's), which
+    replace the pass's own on those parameters."""
     k = _theta(layout, free)
     j_post = np.linalg.inv(P[np.ix_(k, k)])
     j_prior = np.linalg.inv(prior.P0[np.ix_(k, k)])
-    j_data = j_post - j_prior
+    j_kept = np.zeros((len(k), len(k)))
+    m_kept = np.zeros(len(k))
+    for name, (mean, sd) in (kept or {}).items():
+        i = k.index(layout.index(name))
+        j_kept[i, i], m_kept[i] = sd**-2, mean
+    j_data = j_post - j_prior + j_kept
     try:
         c = np.linalg.inv(j_data)
         np.linalg.cholesky(c)
     except np.linalg.LinAlgError:
         return x, P  # the data hardly improve on the prior: keep the posterior
     x, P = x.copy(), P.copy()
-    x[k] = c @ (j_post @ x[k] - j_prior @ prior.x0[k])
+    x[k] = c @ (j_post @ x[k] - j_prior @ prior.x0[k] + j_kept @ m_kept)
     P[np.ix_(k, k)] = c
     return x, P
 
