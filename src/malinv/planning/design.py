@@ -14,7 +14,15 @@ expected alpha), :func:`design` reports
 - **a verdict**: the total (the bound and the biases added in quadrature, each bias
   taken as a one-sigma uncertainty) and the term that dominates it;
 - **the excursion**: the largest nozzle excursion and nutation over the alpha range,
-  against the stand's ring radius.
+  against the stand's ring radius;
+- **the unbalance**: alpha's bound with the four unbalance parameters estimated and
+  with them fixed (known), at every setting, and at each budget spin what
+  :data:`PRE_IGNITION_S` of spin before the ignition buy (the track then starts that
+  long before the ignition). The unbalance terms of the budget (``cg_offset``,
+  ``tilt``) are also fitted with the unbalance estimated: the bias an estimated
+  unbalance leaves. The verdict says "balance the missile" only when even an
+  estimated unbalance dominates: its residual bias is the largest term, or
+  estimating it costs more than :data:`BALANCE_RATIO` times the balanced bound.
 
 The budget's terms and their default sizes are in :data:`BUDGET`.
 """
@@ -35,7 +43,7 @@ from ..dynamics.simulation import UNIT_SYSTEMS, default_times, sample_count, sim
 from ..errors import InputError
 from ..io.track import MIN_SAMPLES, Track
 from ..limits import Range, decimal
-from ..parameters import DEFAULT_FREE, DEFAULT_VALUES, expand_names
+from ..parameters import DEFAULT_FREE, DEFAULT_VALUES, UNBALANCE, expand_names
 from ..units import INCH_M
 
 
@@ -79,7 +87,10 @@ BUDGET = (
          "pivot friction torque added (default: the missile file's level)",
          "measure the pivot's friction", "friction", 1000.0),
     Term("cg_offset", 0.01, "in", "the CG off the axis by size (static unbalance, along x')",
-         "balance the missile", "balance", 1.0),
+         "estimate the unbalance (--free unbalance)", "unbalance", 1.0),
+    Term("tilt", 0.05, "mrad",
+         "the principal axes tilted by size about x' (dynamic unbalance, couple unbalance)",
+         "estimate the unbalance (--free unbalance)", "unbalance", 50.0),
     Term("camera_scale", 0.005, "fraction", "the camera's scale x (1 + size)",
          "calibrate the camera's scale", "camera-scale", 0.5),
     Term("camera_rotation", 1.0, "deg", "the camera turned by size about the vertical",
@@ -88,6 +99,11 @@ BUDGET = (
 )  # fmt: skip
 TERMS = {t.name: t for t in BUDGET}
 CAMERA = "camera noise"
+UNBALANCE_TERMS = ("cg_offset", "tilt")
+PRE_IGNITION_S = (0.0, 0.2, 0.5, 1.0)  # spin before the ignition the design compares
+# Estimating the unbalance may cost alpha's bound up to this factor before the verdict
+# says to balance the missile instead.
+BALANCE_RATIO = 3.0
 
 
 def parse_sizes(text: str, source: str = "command line", where: str = "--budget") -> dict:
@@ -175,6 +191,8 @@ def perturbed(missile: Missile, term: str, size: float) -> tuple[Missile, dict, 
         m = replace(m, friction_torque_n_m=m.friction_torque_n_m + size)
     elif term == "cg_offset":
         m = replace(m, cg_offset_m=(m.cg_offset_m[0] + size * INCH_M, m.cg_offset_m[1]))
+    elif term == "tilt":
+        m = replace(m, tilt_rad=(m.tilt_rad[0] + size * 1e-3, m.tilt_rad[1]))
     elif term == "camera_scale":
         camera = (1 + size, 0.0)
     elif term == "camera_rotation":
@@ -261,7 +279,9 @@ class BudgetLine:
     """One term of the error budget: its size, the biases it causes (SI; spin in
     rev/s), and the rms of the misfit it leaves in the nominal fit (in): above
     ``SHOWS`` times the camera noise the fit's goodness-of-fit tests flag it (the
-    error shows); below, it is silent."""
+    error shows); below, it is silent. ``bias_estimated``: for an unbalance term
+    when the design's free set holds no unbalance, the biases with the unbalance
+    estimated (None otherwise: ``bias`` is then with it estimated)."""
 
     term: str
     size: float
@@ -269,6 +289,7 @@ class BudgetLine:
     bias: dict[str, float]
     misfit_in: float = 0.0
     shows: bool = False
+    bias_estimated: dict[str, float] | None = None
 
 
 @dataclass
@@ -284,8 +305,10 @@ class DesignResult:
     free
         The free parameters.
     precision
-        One dict per setting: ``spin``, ``rate_hz``, ``duration_s``, ``alpha`` and the
-        bound (standard deviation, SI; spin rev/s) of each free parameter.
+        One dict per setting: ``spin``, ``rate_hz``, ``duration_s``, ``alpha``, the
+        bound (standard deviation, SI; spin rev/s) of each free parameter (``crb``)
+        and alpha's bound with the unbalance estimated and fixed (``alpha_bound``:
+        ``unbalance_free``, ``unbalance_fixed``, rad).
     budget
         Per spin of the budget (at the first rate, duration and alpha): its lines.
     verdict
@@ -296,6 +319,10 @@ class DesignResult:
         alpha, and the ring's clearance (in; negative: it hits).
     ring_radius_in
         The ring radius, in, or None.
+    pre_ignition
+        Per spin of the budget: one dict per spin time before the ignition
+        (:data:`PRE_IGNITION_S`): ``before_s`` and alpha's bound with the unbalance
+        estimated and fixed (rad).
     shows
         A budget term's misfit above this fraction of the camera noise fails the fit's
         goodness of fit (:data:`SHOWS`).
@@ -309,6 +336,7 @@ class DesignResult:
     verdict: dict[float, dict] = field(default_factory=dict)
     excursion: dict[float, dict] = field(default_factory=dict)
     ring_radius_in: float | None = None
+    pre_ignition: dict[float, list[dict]] = field(default_factory=dict)
     shows: float = SHOWS
 
     def to_dict(self) -> dict:
@@ -329,6 +357,7 @@ class DesignResult:
                             "bias": b.bias,
                             "misfit_in": b.misfit_in,
                             "shows_in_goodness_of_fit": b.shows,
+                            "bias_unbalance_estimated": b.bias_estimated,
                         }
                         for b in lines
                     ],
@@ -338,6 +367,9 @@ class DesignResult:
             "verdict": [dict(v, spin=spin) for spin, v in self.verdict.items()],
             "excursion": [dict(v, spin=spin) for spin, v in self.excursion.items()],
             "ring_radius_in": self.ring_radius_in,
+            "pre_ignition": [
+                {"spin": spin, "rows": rows} for spin, rows in self.pre_ignition.items()
+            ],
         }
 
     def report(self) -> str:
@@ -456,8 +488,9 @@ def design(
                     s = Setting(spin, rate, duration, alpha, phase)
                     crb = cramer_rao(s.times(), s.values(), noise_in * INCH_M, m, names, units)
                     out.precision.append(
-                        dict(spin=spin, rate_hz=rate, duration_s=duration, alpha=alpha, crb=crb)
-                    )
+                        dict(spin=spin, rate_hz=rate, duration_s=duration, alpha=alpha, crb=crb,
+                             alpha_bound=_alpha_bounds(s, m, names, noise_in, units, crb))
+                    )  # fmt: skip
         out.excursion[spin] = _excursion(m, spin, max(alphas), phase, rates[0], durations[0],
                                          ring_radius_in, units)  # fmt: skip
         bar.update()
@@ -467,15 +500,23 @@ def design(
         lines = []
         for term in BUDGET:
             size = _size(term, m, sizes)
+            estimated = None
             if size == 0:
                 bias, misfit = {n: 0.0 for n in names}, 0.0
             else:
                 bias, misfit = _bias(m, point, term.name, size, extra, units)
+                if term.name in UNBALANCE_TERMS and not set(UNBALANCE) <= set(names):
+                    with_unbalance = [*extra, *(u for u in UNBALANCE if u not in extra)]
+                    estimated, _ = _bias(m, point, term.name, size, with_unbalance, units)
             misfit_in = misfit / INCH_M
             shows = misfit_in > SHOWS * noise_in
-            lines.append(BudgetLine(term.name, size, term.unit, bias, misfit_in, shows))
+            lines.append(BudgetLine(term.name, size, term.unit, bias, misfit_in, shows, estimated))
             bar.update()
         out.budget[spin] = lines
+        out.pre_ignition[spin] = []
+        for before in PRE_IGNITION_S:
+            bounds = _alpha_bounds(_before(point, before), m, names, noise_in, units)
+            out.pre_ignition[spin].append(dict(before_s=before, **bounds))
         crb = next(
             p["crb"]
             for p in out.precision
@@ -484,7 +525,8 @@ def design(
             and p["duration_s"] == durations[0]
             and p["alpha"] == alphas[0]
         )
-        out.verdict[spin] = _verdict(crb["alpha"], lines, point, noise_in)
+        bound = next(p["alpha_bound"] for p in out.precision if p["crb"] is crb)
+        out.verdict[spin] = _verdict(crb["alpha"], lines, point, noise_in, bound)
         hit = out.excursion[spin].get("hits_ring_at_s")
         if hit is not None:
             out.verdict[spin]["text"] += (
@@ -495,7 +537,41 @@ def design(
     return out
 
 
-def _verdict(camera: float, lines: list[BudgetLine], point: Setting, noise_in: float) -> dict:
+def _before(point: Setting, before_s: float) -> Setting:
+    """``point`` with its track starting ``before_s`` before the ignition."""
+    return replace(point, duration_s=point.duration_s + before_s,
+                   ignition_time=point.ignition_time + before_s)  # fmt: skip
+
+
+def _alpha_bounds(
+    s: Setting,
+    m: Missile,
+    names: list[str],
+    noise_in: float,
+    units: str,
+    crb: dict[str, float] | None = None,
+) -> dict[str, float]:
+    """Alpha's Cramér-Rao bound (rad) at setting ``s`` with the four unbalance
+    parameters free besides ``names`` and with them fixed (``crb``: the bound for
+    ``names``, reused)."""
+    from .bounds import cramer_rao
+
+    with_unb = [*names, *(u for u in UNBALANCE if u not in names)]
+    without = [n for n in names if n not in UNBALANCE]
+    out = {}
+    for key, free in (("unbalance_free", with_unb), ("unbalance_fixed", without)):
+        if crb is not None and free == names:
+            out[key] = crb["alpha"]
+        else:
+            out[key] = cramer_rao(s.times(), s.values(), noise_in * INCH_M, m, free, units)["alpha"]
+    return out
+
+
+def _verdict(
+    camera: float, lines: list[BudgetLine], point: Setting, noise_in: float, bound: dict
+) -> dict:
+    """The total, its dominant term and the sentence; ``bound``: alpha's bound with
+    the unbalance free and fixed, for the advice on balancing."""
     terms = {CAMERA: camera, **{b.term: abs(b.bias["alpha"]) for b in lines}}
     total = math.sqrt(sum(v * v for v in terms.values()))
     top = max(terms, key=terms.get)
@@ -510,17 +586,55 @@ def _verdict(camera: float, lines: list[BudgetLine], point: Setting, noise_in: f
     else:
         term = TERMS[top]
         share_text = f"{terms[top] * 1e6:.3g} urad of the {total * 1e6:.3g} urad total"
-        text = (
-            f"{term.limited}-limited: {top.replace('_', ' ')} gives {share_text} ({relative}); "
-            f"{term.advice}"
-        )
         line = next(b for b in lines if b.term == top)
+        # An unbalance already estimated (bias_estimated None) has no advice but the verdict's.
+        advice = "" if top in UNBALANCE_TERMS and line.bias_estimated is None else term.advice
+        text = (
+            f"{term.limited}-limited: {top.replace('_', ' ')} gives {share_text} ({relative})"
+            + (f"; {advice}" if advice else "")
+        )
         if line.shows:
             text += (
                 f" (at this size it leaves a misfit of {line.misfit_in:.2g} in, which the fit's "
                 "goodness of fit flags: not a silent error)"
             )
-    return {"total_alpha": total, "dominant": top, "share": share, "text": text}
+    balance, why = _balance(camera, lines, bound)
+    if balance:
+        text += f"; balance the missile: {why}"
+    elif why:
+        text += f"; {why}"
+    return {"total_alpha": total, "dominant": top, "share": share, "text": text,
+            "balance": balance, "unbalance_cost": bound["unbalance_free"] /
+            bound["unbalance_fixed"]}  # fmt: skip
+
+
+def _balance(camera: float, lines: list[BudgetLine], bound: dict) -> tuple[bool, str]:
+    """Whether even an estimated unbalance dominates alpha's budget, and why (or what
+    estimating it costs, when it is worth saying)."""
+    free, fixed = bound["unbalance_free"], bound["unbalance_fixed"]
+    cost = free / fixed
+    estimated = {b.term: b.bias_estimated or b.bias for b in lines if b.term in UNBALANCE_TERMS}
+    after = {CAMERA: free} | {
+        b.term: abs(b.bias["alpha"]) for b in lines if b.term not in UNBALANCE_TERMS
+    }
+    after |= {k: abs(v["alpha"]) for k, v in estimated.items()}
+    top = max(after, key=after.get)
+    if top in UNBALANCE_TERMS:
+        return True, (
+            f"even estimated, the {top.replace('_', ' ')} leaves {after[top] * 1e6:.3g} urad "
+            "of bias, the largest term"
+        )
+    if cost > BALANCE_RATIO:
+        return True, (
+            f"estimating the unbalance widens alpha's bound {cost:.2g} times "
+            f"({fixed * 1e6:.3g} to {free * 1e6:.3g} urad)"
+        )
+    if any(b.bias_estimated is not None and abs(b.bias["alpha"]) > camera for b in lines):
+        return False, (
+            f"estimated (--free unbalance), the unbalance leaves a bound of {free * 1e6:.3g} "
+            f"urad ({cost:.2g} times the balanced {fixed * 1e6:.3g})"
+        )
+    return False, ""
 
 
 def _excursion(

@@ -186,8 +186,9 @@ def filter_figure(result):
 
 def design_figure(result):
     """The design: the bound on alpha against spin (one line per frame rate and
-    duration, at the first alpha) and the error budget of the first budget spin as
-    bars, the camera's bound among them.
+    duration, at the first alpha; dashed with the unbalance estimated, dotted with it
+    fixed; markers: the unbalance estimated with spin before the ignition) and the
+    error budget of the first budget spin as bars, the camera's bound among them.
 
     Parameters
     ----------
@@ -209,13 +210,23 @@ def design_figure(result):
     for (rate, duration), rows in groups.items():
         rows = sorted(rows, key=lambda p: p["spin"])
         spins = [p["spin"] for p in rows]
-        ax_crb.semilogy(spins, [p["crb"]["alpha"] * 1e6 for p in rows], "o-", ms=3,
-                        label=f"{rate:g} Hz, {duration:g} s")  # fmt: skip
+        (line,) = ax_crb.semilogy(spins, [p["crb"]["alpha"] * 1e6 for p in rows], "o-", ms=3,
+                                  label=f"{rate:g} Hz, {duration:g} s")  # fmt: skip
+        for key, style, what in (("unbalance_free", "--", "estimated"),
+                                 ("unbalance_fixed", ":", "fixed")):  # fmt: skip
+            ax_crb.semilogy(spins, [p["alpha_bound"][key] * 1e6 for p in rows], style,
+                            color=line.get_color(), label=f"  unbalance {what}")  # fmt: skip
+    for spin, pre in r.pre_ignition.items():
+        for row, marker in zip(pre[1:], "^sD", strict=False):
+            ax_crb.semilogy([spin], [row["unbalance_free"] * 1e6], marker, color="k", ms=5,
+                            mfc="none",
+                            label=f"unbalance estimated, {row['before_s']:g} s of spin before "
+                            f"ignition ({spin:g} rev/s)")  # fmt: skip
     ax_crb.set_xlabel("initial spin [rev/s]")
     ax_crb.set_ylabel("bound on alpha [urad]")
     ax_crb.set_title(f"Precision at alpha = {first_alpha * 1e3:g} mrad, noise {r.noise_in:g} in")
     ax_crb.grid(True, which="both", alpha=0.3)
-    ax_crb.legend(fontsize=8)
+    ax_crb.legend(fontsize=7, loc="lower right")
 
     spin = next(iter(r.budget))
     lines = r.budget[spin]

@@ -247,6 +247,16 @@ def design_report(result) -> str:
             factor, _ = show.get(n, (1.0, ""))
             cells.append(f"{p['crb'][n] * factor:.3g}")
         lines.append("  " + "  ".join(f"{c:>14}" for c in cells))
+    lines += ["", "Alpha's bound with the unbalance estimated and with it fixed (known):", ""]
+    bound_head = [*head[:4], "estimated [urad]", "fixed [urad]", "ratio"]
+    lines.append("  " + "  ".join(f"{h:>14}" for h in bound_head))
+    for p in r.precision:
+        b = p["alpha_bound"]
+        cells = [f"{p['spin']:g}", f"{p['rate_hz']:g}", f"{p['duration_s']:g}",
+                 f"{p['alpha'] * 1e3:g}", f"{b['unbalance_free'] * 1e6:.3g}",
+                 f"{b['unbalance_fixed'] * 1e6:.3g}",
+                 f"{b['unbalance_free'] / b['unbalance_fixed']:.3g}"]  # fmt: skip
+        lines.append("  " + "  ".join(f"{c:>14}" for c in cells))
     for spin, budget in r.budget.items():
         v = r.verdict[spin]
         lines += [
@@ -272,12 +282,27 @@ def design_report(result) -> str:
                 f"{b.bias['phase'] * 1e3:>+13.3g} {b.bias['spin']:>+13.3g} "
                 f"{b.misfit_in:>12.2g}{mark}"
             )
+            if b.bias_estimated is not None:
+                e = b.bias_estimated
+                lines.append(
+                    f"  {'  unbalance estimated':<20} {'':>14}  {e['alpha'] * 1e6:>+13.3g} "
+                    f"{e['phase'] * 1e3:>+13.3g} {e['spin']:>+13.3g}"
+                )
         lines += [
             "",
             f"  ('shows': the misfit is above {r.shows:g} of the camera noise, and the fit's "
             "goodness of fit flags the track)",
             f"  verdict: {v['text']}",
         ]
+        rows = r.pre_ignition.get(spin, [])
+        if rows:
+            lines += ["", f"  Spin before the ignition at {spin:g} rev/s (the track starts "
+                      "that long before it): alpha's bound [urad]", ""]  # fmt: skip
+            lines.append(f"  {'before [s]':>12} {'estimated':>12} {'fixed':>12} {'ratio':>8}")
+            for row in rows:
+                free, fixed = row["unbalance_free"], row["unbalance_fixed"]
+                lines.append(f"  {row['before_s']:>12g} {free * 1e6:>12.3g} {fixed * 1e6:>12.3g} "
+                             f"{free / fixed:>8.3g}")  # fmt: skip
     lines += ["", "Excursion at the largest alpha:", ""]
     for spin, e in r.excursion.items():
         text = (
