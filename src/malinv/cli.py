@@ -506,6 +506,12 @@ def build_parser() -> argparse.ArgumentParser:
     _names_arg(st)
     st.add_argument("--perturb", action=_Merged, default="",
                     help="NAME=SIZE,... budget terms in the truth only")  # fmt: skip
+    st.add_argument("--unbalance", default="",
+                    help="NAME=VALUE,...: the true unbalance, cg_offset_x, cg_offset_y (in), "
+                    "tilt_x, tilt_y (rad)")  # fmt: skip
+    spread = Range("unbalance spread", 0.0, 2.0, "")
+    st.add_argument("--unbalance-spread", type=_pair(spread, 1.0, ""),
+                    help="CG_IN,TILT_RAD: draw each point's true unbalance, these sds")  # fmt: skip
     st.add_argument("--jobs", type=_whole(JOBS), default=1, help="local worker processes")
     st.add_argument("--scheduler", help="address of a running Dask scheduler (malinv[dask])")
     st.add_argument("--json", action="store_true", help="print the result as JSON")
@@ -813,6 +819,8 @@ def _cmd_study(args: argparse.Namespace) -> int:
             ignition_time=args.ignition_time,
             offset_in=args.offset,
             noise_rho=args.noise_rho,
+            unbalance=parse_unbalance(args.unbalance, 1.0) or None,
+            unbalance_spread=args.unbalance_spread,
         )
     finally:
         if client is not None:

@@ -16,10 +16,14 @@ estimates them through the batch layer (:func:`malinv.fit_many`: ``workers``, or
   Newey-West;
 - the detection rate (the fraction of runs that found a malalignment);
 
-for the fit, the filter, or both. The camera noise is white, or stationary AR(1)
-(``noise_rho``) with the same marginal standard deviation. Every track's noise comes
-from ``numpy.random.default_rng([seed, point, run])``: the same seed, the same study,
-however the work is scheduled.
+for the fit, the filter, or both. The truth may be an unbalanced missile
+(``unbalance``: CG offsets in inches and tilts in rad; or ``unbalance_spread``: drawn
+per design point from normal distributions of those standard deviations, seeded): the
+estimators then estimate the unbalance when it is free (as the fit's default free set
+says, or ``free``), and take the nominal missile's otherwise. The camera noise is
+white, or stationary AR(1) (``noise_rho``) with the same marginal standard deviation.
+Every track's noise comes from ``numpy.random.default_rng([seed, point, run])``: the
+same seed, the same study, however the work is scheduled.
 """
 
 from __future__ import annotations
@@ -35,7 +39,15 @@ from ..dynamics.missile import Missile, load_missile
 from ..dynamics.simulation import UNIT_SYSTEMS, default_times, sample_count
 from ..errors import InputError
 from ..io.track import MIN_SAMPLES, Track
-from ..parameters import DEFAULT_FREE, expand_names
+from ..parameters import (
+    DEFAULT_FREE,
+    MAX_CG_OFFSET_M,
+    MAX_TILT_RAD,
+    UNBALANCE,
+    check_value,
+    expand_names,
+    is_length,
+)
 from ..units import INCH_M
 from .design import Setting, check_sizes, true_track
 
@@ -183,6 +195,8 @@ def study(
     ignition_time: float = 0.0,
     offset_in: tuple[float, float] = (0.0, 0.0),
     noise_rho: float = 0.0,
+    unbalance: dict[str, float] | None = None,
+    unbalance_spread: tuple[float, float] | None = None,
 ) -> StudyResult:
     """A Monte Carlo at each spin (see the module docstring).
 
@@ -209,6 +223,13 @@ def study(
         to estimate them.
     noise_rho
         Lag-one correlation of the camera noise (stationary AR(1)); 0 is white.
+    unbalance
+        The true unbalance: ``cg_offset_x``, ``cg_offset_y`` (in), ``tilt_x``,
+        ``tilt_y`` (rad); the rest zero. The estimators' missile stays the nominal one.
+    unbalance_spread
+        (CG offset in, tilt rad): instead, each design point's true unbalance drawn
+        from zero-mean normal distributions of these standard deviations, from
+        ``numpy.random.default_rng([seed, point, 2**31])``.
 
     Raises
     ------
@@ -250,17 +271,47 @@ def study(
                    f"the {runs * len(spins) * len(kinds)} tracks to estimate (fewer runs, "
                    "spins or samples)")  # fmt: skip
     m = load_missile(missile)
+    true_unbalance = _unbalance_in(unbalance)
+    if unbalance_spread is not None:
+        spread = tuple(float(v) for v in unbalance_spread)
+        most = (MAX_CG_OFFSET_M / INCH_M, MAX_TILT_RAD)
+        if (
+            unbalance
+            or len(spread) != 2
+            or not all(
+                math.isfinite(v) and 0 <= v <= top for v, top in zip(spread, most, strict=False)
+            )
+        ):
+            raise InputError("study", "unbalance_spread", f"expected two sizes >= 0 (CG offset "
+                             f"in, at most {most[0]:.3g}; tilt rad, at most {most[1]:g}), and no "
+                             "unbalance values with it")  # fmt: skip
     result = StudyResult(m.name, {
         "spins": spins, "alpha": alpha, "phase": phase, "rate_hz": rate_hz,
         "duration_s": duration_s, "noise_in": noise_in, "runs": runs, "seed": seed,
         "estimator": estimator, "free": names, "perturb": perturb, "units": units,
         "ignition_time": ignition_time, "offset_in": list(offset_in), "noise_rho": noise_rho,
+        "unbalance": dict(true_unbalance), "unbalance_spread": (
+            None if unbalance_spread is None else list(unbalance_spread)),
+        "unbalance_truth": [],
     })  # fmt: skip
     offset_m = (offset_in[0] * INCH_M, offset_in[1] * INCH_M)
     for point, spin in enumerate(spins):
         setting = Setting(spin, rate_hz, duration_s, alpha, phase, ignition_time, offset_m)
-        tracks = tracks_for(m, setting, noise_in, runs, seed, point, perturb, units, noise_rho)
-        truth = setting.values()
+        point_unbalance = dict(true_unbalance)
+        if unbalance_spread is not None:
+            rng = np.random.default_rng([seed, point, 2**31])
+            cg, tilt = unbalance_spread
+            draws = rng.standard_normal(4) * np.array([cg, cg, tilt, tilt])
+            point_unbalance = dict(zip(UNBALANCE, (float(v) for v in draws), strict=True))
+        result.settings["unbalance_truth"].append(point_unbalance)
+        si = {k: v * (INCH_M if is_length(k) else 1.0) for k, v in point_unbalance.items()}
+        cg = (si.get("cg_offset_x", 0.0), si.get("cg_offset_y", 0.0))
+        true_m = m.with_options(
+            cg_offset_m=cg, tilt_rad=(si.get("tilt_x", 0.0), si.get("tilt_y", 0.0))
+        )
+        tracks = tracks_for(true_m, setting, noise_in, runs, seed, point, perturb, units,
+                            noise_rho)  # fmt: skip
+        truth = dict(setting.values(), **{k: si.get(k, 0.0) for k in UNBALANCE})
         _, crb, ls = noise_covariances(setting.times(), truth, noise_in * INCH_M, m, names,
                                        units, noise_rho)  # fmt: skip
         q = t_quantile(2 * len(setting.times()) - len(names))
@@ -282,10 +333,20 @@ def study(
     return result
 
 
+def _unbalance_in(values: dict[str, float] | None) -> dict[str, float]:
+    """The study's true unbalance, checked (CG offsets in inches, tilts in rad)."""
+    out = {}
+    for name, value in (values or {}).items():
+        if name not in UNBALANCE:
+            raise InputError("study", "unbalance", f"{name} is not an unbalance parameter")
+        out[name] = check_value(name, value, "study", f"unbalance {name}", INCH_M)
+    return out
+
+
 def _statistics(ok: list[dict], name: str, truth: float, bound: float, q: float) -> dict:
     """The statistics of one parameter over the runs that succeeded (records in the
-    track's units: offsets in inches, converted to m here)."""
-    scale = INCH_M if name in ("offset_x", "offset_y") else 1.0
+    track's units: offsets and CG offsets in inches, converted to m here)."""
+    scale = INCH_M if is_length(name) else 1.0
 
     def column(key: str) -> np.ndarray:
         return np.array([np.nan if r[key] is None else r[key] for r in ok], dtype=float) * scale

@@ -17,7 +17,8 @@ from __future__ import annotations
 
 import math
 
-from ..parameters import PARAMETERS
+from ..parameters import PARAMETERS, is_length
+from ..units import INCH_M
 
 # Text display units: alpha in mrad reads better; the JSON stays in rad.
 _DISPLAY = {"alpha": (1e3, "mrad")}
@@ -343,14 +344,16 @@ def study_report(result) -> str:
         hac = ""
         if rho:  # the Newey-West intervals, made for correlated noise
             hac = f"{x.mean_stderr_hac / x.sd:>9.3f} {100 * x.coverage_hac:>6.1f}% "
+        k = 1.0 / INCH_M if is_length(x.parameter) else 1.0  # lengths in the options' inches
         out.append(
-            f"  {x.spin:>6g} {x.estimator:<9} {x.parameter:<13} {x.bias:>11.3g} "
-            f"{x.bias_se:>10.2g} {x.sd:>10.3g} {x.crb:>10.3g} {x.ratio:>8.3f} "
+            f"  {x.spin:>6g} {x.estimator:<9} {x.parameter:<13} {k * x.bias:>11.3g} "
+            f"{k * x.bias_se:>10.2g} {k * x.sd:>10.3g} {k * x.crb:>10.3g} {x.ratio:>8.3f} "
             f"{x.honesty:>6.3f} {100 * x.coverage:>6.1f}% {hac}{100 * x.detected:>5.0f}% "
             f"{x.failed:>6d}"
         )
     out.append("")
-    out.append("  (alpha and phase in rad, spin in rev/s, offsets in m, times in s)")
+    out.append("  (alpha, phase and tilts in rad, spin in rev/s, offsets and CG offsets in in, "
+               "times in s)")  # fmt: skip
     return "\n".join(out)
 
 
