@@ -299,10 +299,7 @@ def study(
         setting = Setting(spin, rate_hz, duration_s, alpha, phase, ignition_time, offset_m)
         point_unbalance = dict(true_unbalance)
         if unbalance_spread is not None:
-            rng = np.random.default_rng([seed, point, 2**31])
-            cg, tilt = unbalance_spread
-            draws = rng.standard_normal(4) * np.array([cg, cg, tilt, tilt])
-            point_unbalance = dict(zip(UNBALANCE, (float(v) for v in draws), strict=True))
+            point_unbalance = draw_unbalance(unbalance_spread, seed, point)
         result.settings["unbalance_truth"].append(point_unbalance)
         si = {k: v * (INCH_M if is_length(k) else 1.0) for k, v in point_unbalance.items()}
         cg = (si.get("cg_offset_x", 0.0), si.get("cg_offset_y", 0.0))
@@ -331,6 +328,16 @@ def study(
             result.errors[spin, kind] = np.stack(table, axis=1)
             result.records[spin, kind] = rows
     return result
+
+
+def draw_unbalance(spread: tuple[float, float], seed: int, point: int) -> dict[str, float]:
+    """A design point's true unbalance drawn from zero-mean normal distributions of
+    standard deviations ``spread`` (CG offset in, tilt rad), from
+    ``numpy.random.default_rng([seed, point, 2**31])`` (apart from the tracks' noise)."""
+    cg, tilt = spread
+    draws = np.random.default_rng([seed, point, 2**31]).standard_normal(4)
+    draws *= np.array([cg, cg, tilt, tilt])
+    return dict(zip(UNBALANCE, (float(v) for v in draws), strict=True))
 
 
 def _unbalance_in(values: dict[str, float] | None) -> dict[str, float]:
