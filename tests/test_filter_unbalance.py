@@ -117,3 +117,33 @@ def test_the_filter_measures_alpha_on_unbalanced_missiles(kind, spin):
         _measures("both", spin, 0.4)
     else:
         _measures(kind, spin)
+
+
+@pytest.fixture(scope="module")
+def no_malalignment():
+    """An alpha = 0 motor on a missile with 0.01 in of CG offset and 0.05 mrad of
+    tilt at 7 rev/s, filtered with that unbalance known."""
+    run = malinv.simulate("report-typical", 0.0, 0.0, 7.0, cg_offset_x=0.01 * INCH, tilt_y=5e-5)
+    known = {"cg_offset_x": 0.01, "cg_offset_y": 0.0, "tilt_x": 0.0, "tilt_y": 5e-5}
+    return malinv.filter(run.to_track(0.02, 3), fixed=known)
+
+
+@pytest.mark.slow
+def test_alpha_zero_with_a_known_unbalance_is_measured_as_zero(no_malalignment):
+    """What holds today: the estimate is a measurement and alpha's interval holds 0
+    (2.2 +- 1.1 urad measured)."""
+    r = no_malalignment
+    assert r.measurement
+    alpha = r.parameters["alpha"]
+    assert alpha.ci95[0] == 0.0 and alpha.value < 3 * alpha.stderr
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason="the detection's null model is the missile hanging still (TrackProblem.null_rss), "
+    "not the unbalance's own motion: it needs the profiled statistic of the fit's branch",
+)
+def test_alpha_zero_with_unbalance_is_not_detected(no_malalignment):
+    d = no_malalignment.detection
+    assert not d.detected and d.alpha_upper95 is not None
