@@ -1,12 +1,12 @@
 """Alpha's Cramér-Rao bound with the unbalance free, against the balanced missile's,
 compared with the independent engine's ratios that issue 16 quotes.
 
-Run ``python benchmarks/crb_unbalance.py [--no-doc]``. For report-typical (2 mrad,
+Run ``python benchmarks/design_unbalance.py [--no-doc]``. For report-typical (2 mrad,
 1.2 s of burn at 1 kHz, 0.02 in of camera noise) it prints alpha's bound with alpha,
 phase and spin free (balanced: the unbalance fixed) and with the four unbalance
 parameters free too, their ratio, and the ratio the issue's independent rigid-body
 engine gives. The table goes into ``docs/design-a-test.md`` (block
-``crb_unbalance``) unless ``--no-doc``.
+``design_unbalance``) unless ``--no-doc``.
 """
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     text = "\n".join(rows)
     print(text)
     if write_doc:
-        replace_block(DOC, "crb_unbalance", text)
+        replace_block(DOC, "design_unbalance", text)
     return 0
 
 

@@ -1,13 +1,13 @@
 """A Monte Carlo of the fit and the filter with the unbalance free, on an unbalanced
 missile: alpha's coverage and its scatter against the Cramér-Rao bound.
 
-Run ``python benchmarks/study_unbalance.py [--runs N] [--no-doc]``. At 10 rev/s
+Run ``python benchmarks/study_filter_unbalance.py [--runs N] [--no-doc]``. At 10 rev/s
 (report-typical, 2 mrad, phase 0.4 rad, 1.2 s at 1 kHz, 0.02 in of camera noise; truth
 0.005, -0.003 in of CG offset and 0.05, -0.03 mrad of tilt) it runs
 :func:`malinv.planning.study.study` with ``free=["unbalance"]`` for the fit and the
 filter and prints each parameter's bias, scatter over the bound and coverage, with the
 95% band of a coverage over that many runs. The table goes into
-``docs/design-a-test.md`` (block ``study_unbalance``) unless ``--no-doc``.
+``docs/design-a-test.md`` (block ``study_filter_unbalance``) unless ``--no-doc``.
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     text = "\n".join(rows)
     print(text)
     if "--no-doc" not in args:
-        replace_block(DOC, "study_unbalance", text)
+        replace_block(DOC, "study_filter_unbalance", text)
     return 0
 
 
