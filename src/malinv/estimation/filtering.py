@@ -9,7 +9,9 @@ sample. Its start comes from the data, never from the user:
    the scan's linear templates.
 2. A first pass, on every other sample, under wide priors: spin +-max(0.1 rev/s,
    0.5%) (three steps of the scan's grid), alpha 10 mrad in each of alpha cos phase
-   and alpha sin phase, ignition 3 ms, thrust scale 0.1, offsets 1 cm. The next
+   and alpha sin phase, ignition 3 ms, thrust scale 0.1, offsets 1 cm, and for a free
+   unbalance 0.02 in of CG offset and 0.2 mrad of tilt about the missile file's
+   ``[unbalance]`` (the one prior the final estimate keeps). The next
    start (then those of a scan of the whole spin range) only if its mean NIS is above
    the 95% band of a consistent filter; a first pass that followed the log but not
    from its start is run again from its own end (at most three times).
