@@ -190,8 +190,17 @@ def test_the_command_line_writes_json_and_a_plot(tmp_path, capsys, saved_figures
     ax_crb, ax_budget = fig.axes
     assert ax_crb.get_xlabel() == "initial spin [rev/s]"
     assert ax_crb.get_ylabel() == "bound on alpha [urad]"
-    assert legend_labels(ax_crb) == ["500 Hz, 1.2 s", "1000 Hz, 1.2 s"]
-    for line, rate in zip(ax_crb.get_lines(), (500, 1000), strict=True):
+    # Per frame rate: the design's bound, then dashed and dotted the unbalance
+    # estimated and fixed; the markers: spin before the ignition.
+    assert [x for x in legend_labels(ax_crb) if "Hz" in x] == ["500 Hz, 1.2 s", "1000 Hz, 1.2 s"]
+    lines = {ln.get_label(): ln for ln in ax_crb.get_lines()}
+    for rate in (500, 1000):
+        rows = [p for p in data["precision"] if p["rate_hz"] == rate]
+        dashed = [ln for ln in ax_crb.get_lines() if ln.get_linestyle() == "--"]
+        assert any(ln.get_ydata().tolist() == pytest.approx(
+            [p["alpha_bound"]["unbalance_free"] * 1e6 for p in rows]) for ln in dashed)  # fmt: skip
+    solid = [lines[f"{rate} Hz, 1.2 s"] for rate in (500, 1000)]
+    for line, rate in zip(solid, (500, 1000), strict=True):
         rows = [p for p in data["precision"] if p["rate_hz"] == rate]
         assert line.get_xdata().tolist() == [0, 5, 10]
         np.testing.assert_allclose(line.get_ydata(), [p["crb"]["alpha"] * 1e6 for p in rows],
