@@ -67,7 +67,7 @@ def test_fixed_parameters_are_reported_as_fixed():
     result = fit(track, fixed={"spin": 5.0})
     spin = result.parameters["spin"]
     assert not spin.free and spin.value == 5.0 and spin.stderr is None and spin.ci95 is None
-    assert result.names == ("alpha", "phase")
+    assert result.names == ("alpha", "phase", "cg_offset_x", "cg_offset_y", "tilt_x", "tilt_y")
     alpha = result.parameters["alpha"]
     assert abs(alpha.value - 2e-3) < 4 * alpha.stderr
 
@@ -255,7 +255,8 @@ def test_cli_bad_fit_arguments(tmp_path, capsys, argv, needle):
 
 @pytest.fixture(scope="module")
 def fitted_5rps():
-    return fit(read_track(DATA / "track_5rps.csv"))
+    """The balanced fit (``fixed={"unbalance": 0}``: three free parameters)."""
+    return fit(read_track(DATA / "track_5rps.csv"), fixed={"unbalance": 0})
 
 
 REPR = re.compile(
@@ -308,7 +309,7 @@ def test_covariance_and_statistics_like_lmfit(fitted_5rps):
     assert result.redchi == pytest.approx(rss / (n - 3), rel=1e-12)
     assert result.aic == pytest.approx(n * math.log(rss / n) + 6, rel=1e-12)
     assert result.bic == pytest.approx(n * math.log(rss / n) + 3 * math.log(n), rel=1e-12)
-    stated = fit(read_track(DATA / "track_5rps.csv"), noise=0.02)
+    stated = fit(read_track(DATA / "track_5rps.csv"), noise=0.02, fixed={"unbalance": 0})
     assert stated.chisqr == pytest.approx(rss / 0.02**2, rel=1e-9) and stated.chisqr_unit == "1"
     assert "chi-square" in result.report() and "AIC" in result.report()
 

@@ -17,7 +17,13 @@ UNBALANCE = ("cg_offset_x", "cg_offset_y", "tilt_x", "tilt_y")
 PARAMETERS = (
     "alpha", "phase", "spin", "ignition_time", "offset_x", "offset_y", "thrust_scale", *UNBALANCE
 )  # fmt: skip
-DEFAULT_FREE = ("alpha", "phase", "spin")
+BALANCED_FREE = ("alpha", "phase", "spin")
+# The fit estimates the unbalance by default: a real missile always has some. Where the
+# missile file's [unbalance] gives a kind (static: the CG offset, couple: the tilt), that
+# kind is known and fixed at the file's values unless named in ``free``.
+DEFAULT_FREE = (*BALANCED_FREE, *UNBALANCE)
+STATIC = ("cg_offset_x", "cg_offset_y")
+COUPLE = ("tilt_x", "tilt_y")
 DEFAULT_VALUES = {
     "alpha": 0.0,
     "phase": 0.0,

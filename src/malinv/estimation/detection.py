@@ -329,7 +329,13 @@ class ConfidenceSet:
 
 
 def confidence_set(
-    q: np.ndarray, norm: np.ndarray, scale: float, spins: np.ndarray, k: int, threshold: float
+    q: np.ndarray,
+    norm: np.ndarray,
+    scale: float,
+    spins: np.ndarray,
+    k: int,
+    threshold: float,
+    null: np.ndarray | None = None,
 ) -> ConfidenceSet:
     """The profile-likelihood confidence set (:class:`ConfidenceSet`) of a scan grid.
 
@@ -339,10 +345,18 @@ def confidence_set(
     ``spins`` (m,) rev/s. At a grid point the likelihood ratio is ``|q|^2`` (or
     ``q^2``); an alpha there is in the set when ``(|q| - alpha / se)^2`` (``se = scale
     / norm``) keeps it within ``threshold`` of the grid's best.
+
+    With the unbalance profiled, ``null`` (m, n) is the cost of no malalignment at each
+    point in noise variances (the unbalance fitted there; ``q`` then projects on the
+    malalignment's templates orthogonal to the unbalance's): the likelihood ratio of a
+    point against the best fit with no malalignment anywhere is then
+    ``|q|^2 - (null - min null)``, and the same rules apply to it.
     """
     q = np.asarray(q)
     amplitude = np.abs(q) if k == 2 else np.real(q)
     stat = amplitude**2
+    if null is not None:
+        stat = stat - (null - float(np.min(null)))
     best = float(np.max(stat))
     delta = best - stat
     inside = delta <= threshold

@@ -50,7 +50,7 @@ from ..errors import ComputationError, IncompleteTrack, InputError
 from ..io.columns import ColumnMap, as_column_map
 from ..io.sources import is_stdin
 from ..io.track import Track, read_track
-from ..parameters import TWO_PI
+from ..parameters import BALANCED_FREE, TWO_PI
 from ..presentation.reports import filter_report
 from . import logs, ukf
 from .pipeline import Outcome, Prepared, check_control, finish, prepare
@@ -460,7 +460,7 @@ def filter(
     opts = _checked(options)
     prep = prepare(
         log, missile, free, fixed, "consistent", False, noise, spin_range, thrust, opts.control,
-        columns, length_unit, time_unit, "filter",
+        columns, length_unit, time_unit, "filter", BALANCED_FREE,
     )  # fmt: skip
     problem = prep.problem
     _check_free(problem)

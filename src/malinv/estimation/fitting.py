@@ -35,7 +35,7 @@ from ..dynamics.simulation import Setup
 from ..errors import InputError
 from ..io.columns import ColumnMap
 from ..io.track import Track
-from ..parameters import MAX_SPIN_REV_S, canonical
+from ..parameters import DEFAULT_FREE, MAX_SPIN_REV_S, canonical
 from . import lsq
 from .pipeline import Outcome, check_span, check_track, finish, prepare
 from .problem import TrackProblem, resolve_parameters
@@ -78,10 +78,13 @@ def local_fit(
     units: str = "consistent",
     inertia_rate_terms: bool = False,
     control: StepControl | None = None,
+    default_free: tuple[str, ...] = DEFAULT_FREE,
 ) -> lsq.Solution:
     """A local least-squares fit from ``start`` (no search): what a fit started at a
     given point reaches. Arguments as for :func:`fit`; ``start`` gives values (SI,
-    spin in rev/s) for the free parameters it names, the rest start at defaults.
+    spin in rev/s) for the free parameters it names, the rest start at defaults;
+    ``default_free`` is what is free without being named (as for
+    :func:`~malinv.estimation.problem.resolve_parameters`).
 
     Returns the solver's :class:`~malinv.estimation.lsq.Solution` (its ``cost`` is half the sum
     of squared residuals in m^2).
@@ -91,7 +94,7 @@ def local_fit(
     m = load_missile(missile)
     free_names, values = resolve_parameters(
         track, limits.names(free, "local_fit", "free"),
-        limits.fixed_values(fixed, "local_fit", "fixed"), m.unbalance,
+        limits.fixed_values(fixed, "local_fit", "fixed"), m.unbalance, default_free,
     )  # fmt: skip
     start = limits.fixed_values(start, "local_fit", "start")
     values.update({k: v for k, v in start.items() if k in free_names})
@@ -197,6 +200,9 @@ def fit(
     )  # fmt: skip
     problem, s = prep.problem, prep.search
     sol, fit_ok, n_starts = s.solve(loss, prep.f_scale, opts.exhaustive)
+    chosen = s.choose_start(sol, loss, prep.f_scale)
+    if chosen is not sol:
+        sol, fit_ok = chosen, s.verdict(chosen.residual, chosen.x)
     values_hat = canonical(problem.full(sol.x), "phase" in problem.free)
     residual, jac = sol.residual, sol.jacobian
     if values_hat["alpha"] != problem.full(sol.x)["alpha"]:

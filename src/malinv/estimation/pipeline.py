@@ -27,7 +27,7 @@ from ..errors import ComputationError, InputError
 from ..io.columns import ColumnMap
 from ..io.samples import MAX_LENGTH_M
 from ..io.track import Track, as_track
-from ..parameters import MAX_ALPHA_RAD, THRUST_ONLY
+from ..parameters import DEFAULT_FREE, MAX_ALPHA_RAD, THRUST_ONLY
 from . import detection as det
 from . import goodness, logs, outliers
 from .problem import TrackProblem, check_clock, check_spin_range, resolve_parameters
@@ -97,12 +97,14 @@ def prepare(
     length_unit: str | None = None,
     time_unit: str | None = None,
     caller: str = "fit",
+    default_free: tuple[str, ...] = DEFAULT_FREE,
 ) -> Prepared:
     """Read and check a track or log (a Track, a path, ``-``, a DataFrame: see
     :func:`malinv.io.track.as_track`), resolve its missile, thrust, ignition, spin range
     and parameters, and set up the residuals and the search (arguments as for
     :func:`malinv.fit`, checked here for both estimators; ``caller``, ``"fit"`` or
-    ``"filter"``, names the source of an argument's error)."""
+    ``"filter"``, names the source of an argument's error; ``default_free`` as for
+    :func:`.problem.resolve_parameters`)."""
     free = limits.names(free, caller, "free")
     fixed = limits.fixed_values(fixed, caller, "fixed")
     if spin_range is not None:
@@ -116,7 +118,7 @@ def prepare(
         noise = limits.NOISE.check(noise, caller, "noise", tr.length_factor, tr.length_unit)
     tr, notes = _without_outliers(tr)
     m = load_missile(logs.log_missile(tr, missile))
-    free_names, values = resolve_parameters(tr, free, fixed, m.unbalance)
+    free_names, values = resolve_parameters(tr, free, fixed, m.unbalance, default_free)
     trigger = logs.log_ignition(tr)
     if (
         trigger is not None
@@ -249,6 +251,8 @@ def finish(prep: Prepared, outcome: Outcome, started: float) -> FitResult:
     problem, s, curve = prep.problem, prep.search, prep.curve
     free_names = list(problem.free)
     statistic = _likelihood_ratio(problem, residual)
+    if s.profiled:
+        statistic = _wald(free_names, values_hat, unc.covariance)
     thrust_info: dict = {"source": "nominal"}
     if curve is not None:
         thrust_info = {
@@ -275,6 +279,8 @@ def finish(prep: Prepared, outcome: Outcome, started: float) -> FitResult:
     no_alpha_info = "alpha" in unc.no_effect
     rss0, p0 = problem.null_rss()
     sigma0 = math.sqrt(rss0 / max(2 * problem.n - p0, 1))
+    if s.profiled:  # the unbalance moves the track even with no malalignment
+        sigma0 = math.sqrt(float(residual @ residual) / max(2 * problem.n - len(free_names), 1))
     detection, confidence = _detection(s, statistic, no_alpha_info, sigma0)
     fit_ok = o.goodness
     if detection is not None and not detection.detected and fit_ok.on_bound:
@@ -287,7 +293,9 @@ def finish(prep: Prepared, outcome: Outcome, started: float) -> FitResult:
     for group in unc.confounded:
         not_determined.update(group)
     if detection is not None and not detection.detected:
-        not_determined.update(n for n in THRUST_ONLY if n in free_names)
+        # The spin also sets the unbalance's torques: with the unbalance free it stays.
+        thrust_only = [n for n in THRUST_ONLY if not (n == "spin" and problem.unbalanced)]
+        not_determined.update(n for n in thrust_only if n in free_names)
     if "alpha" in free_names and no_alpha_info:
         not_determined.add("alpha")
     solve = Solve(
@@ -310,6 +318,7 @@ def finish(prep: Prepared, outcome: Outcome, started: float) -> FitResult:
         confidence=confidence,
         notes=prep.notes,
         advice=advice,
+        start=problem.setup.start,
     )
     return build_result(
         solve, prep.track, prep.missile, o.loss, prep.units, o.hac, prep.stated_noise
@@ -424,6 +433,27 @@ def _likelihood_ratio(problem: TrackProblem, residual: np.ndarray) -> float:
     return max(2 * problem.n * math.log(max(rss0, 1e-300) / rss1), 0.0)
 
 
+SPIN_SET_CHI2 = 3.84  # chi-square(1) 95%: the spins the unbalance alone allows
+
+
+def _wald(free: list[str], values: dict[str, float], covariance: np.ndarray) -> float:
+    """The Wald statistic for the malalignment (alpha and, when free, the phase: the
+    complex amplitude), with every other free parameter profiled:
+    ``alpha^2 [C_(alpha, phase)^-1]_(alpha, alpha)``. Where the unbalance is profiled
+    the likelihood ratio against no malalignment would need the unbalance's own
+    global fit; the Wald statistic equals it for a strong signal, and is used only
+    where it is overwhelming (the strong-signal path of detection)."""
+    index = [free.index(n) for n in ("alpha", "phase") if n in free]
+    block = covariance[np.ix_(index, index)]
+    if not np.all(np.isfinite(block)):
+        return 0.0
+    try:
+        info = np.linalg.inv(block)
+    except np.linalg.LinAlgError:
+        return 0.0
+    return max(float(values["alpha"] ** 2 * info[0, 0]), 0.0)
+
+
 STRONG_P = 1e-8  # a detection this certain on the bounded metric needs no null field
 
 
@@ -456,34 +486,61 @@ def _detection(
         span = s.spin_range[1] - s.spin_range[0] if "spin" in problem.free else 0.0
         length = span * 2.0 * math.pi * float(np.ptp(problem.t))
         method = f"likelihood ratio, chi-square({k}) field over {where()} (metric bounded)"
+        if s.profiled:
+            method = (
+                f"Wald statistic of the malalignment with the unbalance profiled, chi-square({k}) "
+                f"field over {where()} (metric bounded)"
+            )
         quick = det.detect(statistic, k, length, 0.0, None, method)
         if quick.detected and quick.p_value < STRONG_P:
             return quick, None
-        s.ensure_field()
+    s.ensure_field()
     f = s.field
     q = f.projection / max(sigma0, 1e-300)
     scale = sigma0 * s.field_scanner.base_alpha
 
+    # With the unbalance profiled its signal may fix the spin: the limit is the largest
+    # over the trials the data allow with no malalignment (within SPIN_SET_CHI2).
+    allowed = np.ones(f.projection.shape, bool)
+    if f.null_cost is not None:
+        null_chi2 = f.null_cost / max(sigma0, 1e-300) ** 2
+        allowed = null_chi2 - np.min(null_chi2) <= SPIN_SET_CHI2
+
     def upper() -> float:
-        limit = det.alpha_upper_limit(q.real if k == 1 else np.abs(q), f.norm, scale, k)
+        amplitude = q.real if k == 1 else np.abs(q)
+        limit = det.alpha_upper_limit(amplitude[allowed], f.norm[allowed], scale, k)
         return min(limit, MAX_ALPHA_RAD)
 
-    grid_statistic = float(np.max(np.abs(q) ** 2 if k == 2 else q.real**2))
+    power = np.abs(q) ** 2 if k == 2 else q.real**2
+    if f.null_cost is not None:
+        # The likelihood ratio with the unbalance profiled: the best fit with no
+        # malalignment (unbalance and offsets fitted, at any spin) against the best
+        # with it, on the scan's samples.
+        null = f.null_cost / max(sigma0, 1e-300) ** 2
+        grid_statistic = float(np.min(null) - np.min(null - power))
+        profile = " with the unbalance profiled (its templates projected out)"
+    else:
+        grid_statistic = float(np.max(power))
+        profile = ""
     if f.basis is not None:
         method = (
-            f"likelihood ratio, maximum over {where()}; null distribution by Monte Carlo "
-            f"over the scan's templates (rank {f.basis.shape[1]})"
+            f"likelihood ratio, maximum over {where()}{profile}; null distribution by Monte "
+            f"Carlo over the scan's templates (rank {f.basis.shape[1]})"
         )
         found = det.calibrated(grid_statistic, k, f.basis, upper, method)
     else:
         length, area = det.metric_extent(f.overlap_spin, f.overlap_ignition, f.overlap_diagonal)
-        method = f"likelihood ratio, chi-square({k}) field over {where()} (Euler characteristic)"
+        method = (
+            f"likelihood ratio, chi-square({k}) field over {where()}{profile} "
+            "(Euler characteristic)"
+        )
         found = det.detect(grid_statistic, k, length, area, None, method)
         if not found.detected:
             found = det.detect(grid_statistic, k, length, area, upper(), method)
     confidence = None
     if found.detected and "spin" in problem.free and found.threshold is not None:
-        confidence = det.confidence_set(q, f.norm, scale, s.field_spins, k, found.threshold)
+        null = None if f.null_cost is None else f.null_cost / max(sigma0, 1e-300) ** 2
+        confidence = det.confidence_set(q, f.norm, scale, s.field_spins, k, found.threshold, null)
     return found, confidence
 
 
@@ -514,6 +571,7 @@ def _thrust_covariance(
                 curve.missile(nominal, shifted),
                 problem.setup.units,
                 problem.setup.inertia_rate_terms,
+                problem.setup.start,
             )
             onset = float(shifted[2]) if len(shifted) > 2 else curve.onset
             trial.values = dict(problem.values, ignition_time=onset)

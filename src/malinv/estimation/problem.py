@@ -20,6 +20,7 @@ from ..dynamics.simulation import Setup, nozzle_rows, sensitivity
 from ..errors import ComputationError, InputError
 from ..io.track import Track
 from ..parameters import (
+    COUPLE,
     DEFAULT_FREE,
     DEFAULT_VALUES,
     IGNITION_MARGIN_S,
@@ -27,7 +28,9 @@ from ..parameters import (
     MAX_CG_OFFSET_M,
     MAX_SPIN_REV_S,
     MAX_TILT_RAD,
+    STATIC,
     THRUST_SCALE_RANGE,
+    UNBALANCE,
     check_value,
     expand_names,
     is_length,
@@ -40,7 +43,8 @@ class TrackProblem:
     Lengths are in metres inside; the residual vector is ``[x_model - x; y_model - y]``
     (offsets included). The start state is at the track's first sample (``t0``): for a
     track whose clock starts at 0 that is CONVENTIONS' t = 0, and a clock that starts
-    anywhere else (a camera's, Unix epoch time) gives the same answers.
+    anywhere else (a camera's, Unix epoch time) gives the same answers; ``setup.start`` is
+    the start model.
 
     Parameters
     ----------
@@ -86,6 +90,12 @@ class TrackProblem:
         new.control = control
         new.n_residual = new.n_jacobian = 0
         return new
+
+    @property
+    def unbalanced(self) -> bool:
+        """Whether the unbalance is free or fixed at a nonzero value (the start models
+        then differ)."""
+        return any(n in self.free or self.values[n] != 0.0 for n in UNBALANCE)
 
     def full(self, vector: np.ndarray) -> dict[str, float]:
         """All parameter values with the free ones from ``vector``."""
@@ -197,11 +207,19 @@ def resolve_parameters(
     free: tuple[str, ...] | list[str],
     fixed: dict[str, float] | None,
     known: dict[str, float] | None = None,
+    default_free: tuple[str, ...] = DEFAULT_FREE,
 ) -> tuple[list[str], dict[str, float]]:
     """The free parameter names (malinv's order) and every parameter's value (SI) from
     a user's extra ``free`` names and ``fixed`` values (reporting units; offsets and CG
-    offsets in the track's length unit). ``known`` (SI) replaces the defaults of the
-    parameters neither given: the missile file's unbalance.
+    offsets in the track's length unit).
+
+    ``known`` (SI) is the missile file's unbalance: a kind it gives (the static
+    unbalance, ``cg_offset_x`` and ``cg_offset_y``, or the couple, ``tilt_x`` and
+    ``tilt_y``; given when either component is nonzero) is known, fixed at the file's
+    values unless ``free`` names it (it then starts there); a kind it does not give is
+    estimated, from zero. ``default_free`` is what is estimated without being named
+    (the fit's :data:`~malinv.parameters.DEFAULT_FREE`; the filter, which does not yet
+    estimate the unbalance, passes :data:`~malinv.parameters.BALANCED_FREE`).
 
     Raises
     ------
@@ -218,13 +236,16 @@ def resolve_parameters(
     both = [n for n in extra if n in fixed_si]
     if both:
         raise InputError("fit", "free", f"{', '.join(both)} cannot be both free and fixed")
-    names = [
-        n for n in expand_names(list(DEFAULT_FREE) + extra, "fit", "free") if n not in fixed_si
-    ]
+    known = dict(known or {})
+    given = {
+        name for kind in (STATIC, COUPLE) if any(known.get(n, 0.0) for n in kind) for name in kind
+    }
+    defaults = [n for n in default_free if n not in given]
+    names = [n for n in expand_names(defaults + extra, "fit", "free") if n not in fixed_si]
     if not names:
         raise InputError("fit", "fixed", "every parameter is fixed: nothing to estimate")
     values = dict(DEFAULT_VALUES)
-    values.update(known or {})
+    values.update(known)
     values.update(fixed_si)
     return names, values
 

@@ -18,7 +18,7 @@ import numpy as np
 
 from ..dynamics.missile import Missile
 from ..io.track import Track
-from ..parameters import PARAMETERS, THRUST_ONLY, is_length, unit_of, wrap_phase
+from ..parameters import PARAMETERS, THRUST_ONLY, UNBALANCE, is_length, unit_of, wrap_phase
 from ..presentation.reports import fit_report
 from .detection import ConfidenceSet, Detection, SpinCandidate
 from .goodness import Goodness
@@ -141,6 +141,8 @@ class Solve:
     advice
         What the residuals of a fit that fails point to (an offset, an ignition
         elsewhere), each with the option that mends it.
+    start
+        The start model of the estimate (:mod:`malinv.dynamics.start`).
     """
 
     names: tuple[str, ...]
@@ -162,6 +164,7 @@ class Solve:
     confidence: ConfidenceSet | None = None
     notes: tuple[str, ...] = ()
     advice: tuple[str, ...] = ()
+    start: str = "straight"
 
 
 @dataclass(frozen=True, repr=False)
@@ -230,6 +233,13 @@ class FitResult:
         calibrated threshold), each candidate, best first (the estimate's own spin
         first); empty otherwise. The intervals of alpha, phase and spin then cover
         them all.
+    start
+        The start model the estimate uses (``straight``, ``whirl`` or
+        ``equilibrium``: :mod:`malinv.dynamics.start`; the fit chooses the one that
+        describes the track best).
+    unbalance
+        The unbalance in a balancing machine's terms, or None when the missile is
+        balanced and the unbalance fixed: see :func:`unbalance_summary`.
     """
 
     parameters: dict[str, Estimate]
@@ -271,6 +281,8 @@ class FitResult:
     doubts: tuple[str, ...] = ()
     spin_candidates: tuple[SpinCandidate, ...] = ()
     not_a_measurement: tuple[str, ...] = ()
+    start: str = "straight"
+    unbalance: dict | None = None
 
     def __repr__(self) -> str:
         parts = []
@@ -339,6 +351,8 @@ class FitResult:
             "warnings": list(self.warnings),
             "thrust": dict(self.thrust),
             "metadata": dict(self.metadata),
+            "start": self.start,
+            "unbalance": self.unbalance,
         }
 
     def report(self, correlation_threshold: float = 0.5) -> str:
@@ -434,6 +448,7 @@ def build_result(
     p = len(names)
     log_term = n_res * math.log(max(chisqr, 1e-300) / n_res)
     model_xy = residual + np.concatenate([track.x, track.y])
+    summary = unbalance_summary(solve, missile, track)
     return FitResult(
         parameters=estimates,
         names=tuple(names),
@@ -458,7 +473,7 @@ def build_result(
         n_evaluations=solve.n_evaluations,
         n_starts=solve.n_starts,
         hac_bandwidth=unc.hac_bandwidth if hac else None,
-        warnings=tuple(_warnings(solve, estimates, names, track, missile.law)),
+        warnings=tuple(_warnings(solve, estimates, names, track, missile.law, summary)),
         t=track.t.copy(),
         x=track.x / factor,
         y=track.y / factor,
@@ -474,7 +489,99 @@ def build_result(
         doubts=tuple(_doubts(solve)),
         spin_candidates=_candidates(solve) if ambiguous else (),
         not_a_measurement=tuple(_why_not(solve)),
+        start=solve.start,
+        unbalance=summary,
     )
+
+
+STATIC_G_MM = 1e6  # kg m -> g mm
+COUPLE_G_MM2 = 1e9  # kg m^2 -> g mm^2
+SEPARATION_CORRELATION = 0.9  # static and couple "not separated" above this
+
+
+def _vector(xy: np.ndarray, cov: np.ndarray, unit: str, scale: float) -> dict:
+    """A balancer's vector (x', y' components, SI times ``scale``) as magnitude and
+    angle from x' toward y', with standard errors (linearised)."""
+    x, y = (float(v) * scale for v in xy)
+    c = cov * scale**2
+    size = math.hypot(x, y)
+    out = {"x": x, "y": y, "magnitude": size, "unit": unit, "angle_deg": None}
+    sd = np.sqrt(np.clip(np.diag(c), 0.0, None))
+    out.update(x_stderr=float(sd[0]), y_stderr=float(sd[1]))
+    if size > 0:
+        g = np.array([x, y]) / size
+        h = np.array([-y, x]) / size**2
+        out["magnitude_stderr"] = math.sqrt(max(float(g @ c @ g), 0.0))
+        out["angle_deg"] = math.degrees(math.atan2(y, x))
+        out["angle_stderr_deg"] = math.degrees(math.sqrt(max(float(h @ c @ h), 0.0)))
+    else:
+        out["magnitude_stderr"] = float(np.sqrt(max(np.trace(c) / 2.0, 0.0)))
+        out["angle_stderr_deg"] = None
+    return out
+
+
+def unbalance_summary(solve: Solve, missile: Missile, track: Track) -> dict | None:
+    """The unbalance in a balancing machine's units (ISO 21940 terms), or None for a
+    balanced missile with the unbalance fixed.
+
+    - ``static``: the static unbalance ``U_s = m e`` (g mm; ``m`` the mass at
+      ignition, ``e`` the CG offset), as x', y' components and as magnitude and
+      angle from x' toward y' (deg), with standard errors;
+    - ``couple``: the couple unbalance ``U_c = (I_tc - I_r) sin(2t)/(2t) (t_y, -t_x)``
+      (g mm^2; the inverse of the missile file's conversion), likewise;
+    - ``separated``: whether the data tell them apart (their largest canonical
+      correlation is below ``SEPARATION_CORRELATION``); when they do not, each alone
+      is poorly determined, and ``equivalent_static`` is what the data determine:
+      the static unbalance that alone acts as the estimated pair does, ``e - A t``
+      with ``A = C_et C_tt^-1`` (the CG offset conditional on the tilt), in g mm and
+      as a CG offset in the track's length unit, with its standard error.
+    Components that were fixed have zero standard errors."""
+    names = list(solve.names)
+    free = [n for n in UNBALANCE if n in names]
+    values = np.array([solve.values[n] for n in UNBALANCE])
+    if not free and not np.any(values):
+        return None
+    mass, _, central, roll = missile.at_ignition()
+    cov = np.zeros((4, 4))
+    index = [names.index(n) if n in names else -1 for n in UNBALANCE]
+    full = solve.uncertainty.covariance
+    for i, a in enumerate(index):
+        for j, b in enumerate(index):
+            if a >= 0 and b >= 0:
+                cov[i, j] = full[a, b]
+    cov = np.where(np.isfinite(cov), cov, 0.0)
+    tilt = math.hypot(values[2], values[3])
+    factor = (central - roll) * (math.sin(2 * tilt) / (2 * tilt) if tilt > 0 else 1.0)
+    to_couple = factor * np.array([[0.0, 1.0], [-1.0, 0.0]])  # (t_x, t_y) -> U_c
+    c_ee, c_tt, c_et = cov[:2, :2], cov[2:, 2:], cov[:2, 2:]
+    u_c = to_couple @ values[2:]
+    out = {
+        "static": _vector(mass * values[:2], mass**2 * c_ee, "g mm", STATIC_G_MM),
+        "couple": _vector(u_c, to_couple @ c_tt @ to_couple.T, "g mm^2", COUPLE_G_MM2),
+        "free": free,
+        "separated": True,
+        "canonical_correlation": None,
+        "equivalent_static": None,
+    }
+    both = all(n in free for n in UNBALANCE)
+    if both and np.all(np.diag(cov) > 0):
+        ie = np.linalg.inv(c_ee)
+        it = np.linalg.inv(c_tt)
+        rho2 = np.linalg.eigvals(ie @ c_et @ it @ c_et.T).real
+        rho = math.sqrt(min(max(float(np.max(rho2)), 0.0), 1.0))
+        out["canonical_correlation"] = rho
+        if rho >= SEPARATION_CORRELATION:
+            gain = c_et @ it
+            e_eq = values[:2] - gain @ values[2:]
+            c_eq = c_ee - gain @ c_et.T
+            eq = _vector(mass * e_eq, mass**2 * c_eq, "g mm", STATIC_G_MM)
+            f = track.length_factor
+            eq["cg_offset"] = [float(e_eq[0] / f), float(e_eq[1] / f)]
+            eq["cg_offset_stderr"] = [float(math.sqrt(max(c_eq[k, k], 0.0)) / f) for k in (0, 1)]
+            eq["cg_offset_unit"] = track.length_unit
+            out["separated"] = False
+            out["equivalent_static"] = eq
+    return out
 
 
 def _hull(ci: tuple[float, float], span: tuple[float, float]) -> tuple[float, float]:
@@ -544,7 +651,12 @@ def _doubts(solve: Solve) -> list[str]:
 
 
 def _warnings(
-    solve: Solve, estimates: dict[str, Estimate], names: list[str], track: Track, law: str
+    solve: Solve,
+    estimates: dict[str, Estimate],
+    names: list[str],
+    track: Track,
+    law: str,
+    summary: dict | None = None,
 ) -> list[str]:
     out: list[str] = list(_why_not(solve))
     unc, det, values, th = solve.uncertainty, solve.detection, solve.values, solve.thrust
@@ -589,7 +701,22 @@ def _warnings(
     for name in unc.no_effect:
         if name != "alpha" or det is None:
             out.append(f"{name} has no visible effect on this track; fix it.")
+    if summary is not None and not summary["separated"]:
+        eq = summary["equivalent_static"]
+        offset = ", ".join(f"{v:.3g}" for v in eq["cg_offset"])
+        out.append(
+            "the static and the couple unbalance are not separated by these data (canonical "
+            f"correlation {summary['canonical_correlation']:.3f}: at a constant spin both act "
+            "as body-fixed torques), so each alone is poorly determined; the data determine "
+            f"their combination, the equivalent static unbalance {eq['magnitude']:.4g} +/- "
+            f"{eq['magnitude_stderr']:.2g} g mm at {eq['angle_deg']:.1f} deg (a CG offset of "
+            f"({offset}) {eq['cg_offset_unit']} with no tilt). This is information, not a "
+            "failure: alpha is determined (a track that starts before ignition, or a second "
+            "spin, separates them)."
+        )
     for group in unc.confounded:
+        if set(group) <= set(UNBALANCE):
+            continue  # said above, as the combination the data determine
         text = (
             f"{' and '.join(group)} are determined only in combination (their correlation is "
             "1 to within the noise); fix all but one of them to estimate the rest."

@@ -37,6 +37,8 @@ from ..parameters import TWO_PI
 
 SCAN_CONTROL = StepControl(h_max_s=0.05, max_turn_rad=1.5)
 BASE_ALPHA_RAD = 1e-3
+BASE_CG_OFFSET_M = 1e-4  # the unbalance templates' sizes: well inside the linear range
+BASE_TILT_RAD = 1e-5
 SPIN_STEP_BURNS = 0.1  # scan step, in units of 1 / (effective burn) rev/s
 FAST_WINDOW_REV_S = 1.2
 N_BASINS = 4
@@ -81,6 +83,9 @@ class Field:
         orthonormal basis of their span, from ``CALIBRATION_SAMPLES`` of the samples:
         the null field's covariance is ``basis basis^H`` (for the Monte Carlo
         calibration of :mod:`malinv.estimation.detection`), or None.
+    null_cost
+        With the unbalance profiled: (m, k) the cost (m^2) of the best fit with no
+        malalignment (the unbalance and the offsets fitted) at each trial, or None.
     """
 
     projection: np.ndarray
@@ -89,6 +94,7 @@ class Field:
     overlap_ignition: np.ndarray
     overlap_diagonal: np.ndarray
     basis: np.ndarray | None = None
+    null_cost: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -111,6 +117,10 @@ class Scan:
     cost: np.ndarray
     candidates: list[Candidate]
     field: Field | None = None
+
+
+def unbalance_free(free: list[str]) -> bool:
+    return any(n in free for n in ("cg_offset_x", "cg_offset_y", "tilt_x", "tilt_y"))
 
 
 def _free_mode(free: list[str]) -> tuple[bool, bool, bool]:
@@ -223,6 +233,9 @@ class _Stats:
     diagonal: np.ndarray | None = None  # (m or m - 1, k - 1) <z_j,i, z_j+1,i+1>
     carry: object = None  # templates the next chunk's first spin needs
     calibration: np.ndarray | None = None  # (m, n_cal) unit templates, subsampled
+    dd: np.ndarray | None = None  # (m, k) <d, d> of the data with the unbalance profiled
+    cd: np.ndarray | None = None  # (m, k, b) the unbalance basis' coefficients of the data
+    cz: np.ndarray | None = None  # (m, k, b) ... and of the malalignment's template
 
 
 class Scanner:
@@ -283,6 +296,9 @@ class Scanner:
             data = data - (self.values["offset_x"] + 1j * self.values["offset_y"])
         self.data = data
         self.delay = ignition_free and setup.ideal
+        # With the unbalance free and the ignition known, each trial's profile fits the
+        # unbalance too: its templates are projected out of the malalignment's.
+        self.profiled = unbalance_free(free) and not self.delay
         if self.delay:
             self._grid(grid_cap)
             start = float(self.ignition_times[0])
@@ -329,25 +345,62 @@ class Scanner:
         p[:, 4] = self.values["thrust_scale"]
         return p
 
-    def _direct(self, spins: np.ndarray) -> np.ndarray:
-        """Templates (m, k, n) at the samples, one per trial ignition."""
+    def _direct(self, spins: np.ndarray, unbalance: np.ndarray | None = None) -> np.ndarray:
+        """Templates (m, k, n) at the samples, one per trial ignition; with
+        ``unbalance`` (4,), the template of that unbalance alone (no malalignment)."""
         out = []
         for t_ign in self.ignition_times:
-            xy = nozzle_tracks(
-                self.setup, self._params(spins, t_ign), self.t, SCAN_CONTROL, self.t0
-            )
+            params = self._params(spins, t_ign)
+            if unbalance is not None:
+                params[:, 0] = 0.0
+                params = np.hstack([params, np.tile(unbalance, (len(spins), 1))])
+            xy = nozzle_tracks(self.setup, params, self.t, SCAN_CONTROL, self.t0)
             out.append(xy[..., 0] + 1j * xy[..., 1])
         return np.stack(out, axis=1)
 
+    def _profiled(self, z: np.ndarray, spins: np.ndarray):
+        """The malalignment's templates ``z`` (m, k, n) projected orthogonally to the
+        templates of the free unbalance (the CG offset's and the tilt's, each with a
+        complex gain by the rotational symmetry) and to the offsets when free; with
+        ``<d, d>`` of the data so projected at each trial (the cost of no
+        malalignment), and the basis' coefficients of the data and of ``z``."""
+        known = self.setup.unbalance()
+        columns = []
+        for kind, base in (
+            (("cg_offset_x", "cg_offset_y"), (BASE_CG_OFFSET_M, 0.0, 0.0, 0.0)),
+            (("tilt_x", "tilt_y"), (0.0, 0.0, BASE_TILT_RAD, 0.0)),
+        ):
+            if any(n in self.free for n in kind):
+                columns.append(self._direct(spins, known + np.array(base)))
+        if np.any(known):  # the known unbalance's own track is part of every model
+            rest = self._direct(spins, known)
+            columns = [c - rest for c in columns]
+        if self.offset_free:
+            columns.append(np.ones_like(z))
+        basis = np.stack(columns, axis=-1)  # (m, k, n, b)
+        gram = np.einsum("mkni,mknj->mkij", np.conj(basis), basis)
+        inverse = np.linalg.pinv(gram, hermitian=True)
+        cz = (inverse @ np.einsum("mkni,mkn->mki", np.conj(basis), z)[..., None])[..., 0]
+        z_perp = z - np.einsum("mkni,mki->mkn", basis, cz)
+        bd = np.einsum("mkni,n->mki", np.conj(basis), self.data)
+        cd = (inverse @ bd[..., None])[..., 0]
+        explained = np.einsum("mki,mki->mk", np.conj(bd), cd).real
+        return z_perp, np.maximum(self.dd - explained, 0.0), cd, cz
+
     def _chunk(self) -> int:
         per = self.fft_len * 8 if self.delay else len(self.t) * len(self.ignition_times)
+        if self.profiled:  # three templates and their projections per trial
+            per *= 8
         return max(1, TEMPLATE_BUDGET // max(1, per))
 
     def _stats_direct(self, spins: np.ndarray, field: bool, carry) -> _Stats:
         z = self._direct(spins)  # (m, k, n)
+        dd = cd = cz = None
+        if self.profiled:
+            z, dd, cd, cz = self._profiled(z, spins)
         zd = np.conj(z) @ self.data
         zz = np.einsum("mkn,mkn->mk", z.real, z.real) + np.einsum("mkn,mkn->mk", z.imag, z.imag)
-        stats = _Stats(zd, zz, z.sum(axis=2))
+        stats = _Stats(zd, zz, z.sum(axis=2), dd=dd, cd=cd, cz=cz)
         if field:
 
             def inner(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -360,7 +413,7 @@ class Scanner:
             stats.carry = z[-1]
             if z.shape[1] == 1:
                 cal = z[:, 0, subsample(z.shape[2], CALIBRATION_SAMPLES)]
-                if self.offset_free:
+                if self.offset_free and not self.profiled:
                     cal = cal - cal.mean(axis=1, keepdims=True)
                 norm = np.linalg.norm(cal, axis=1, keepdims=True)
                 stats.calibration = cal / np.maximum(norm, 1e-300)
@@ -425,9 +478,15 @@ class Scanner:
             for j, spin in enumerate(part):
                 k = best[j]
                 cand = self._candidate(spin, k, gain[j, k], offset[j, k])
+                if stats.cd is not None:
+                    self._unbalance_values(
+                        cand.values, stats.cd[j, k] - gain[j, k] * stats.cz[j, k]
+                    )
                 cands.append(Candidate(float(cost[j, k]), cand.values))
                 costs[lo + j] = cost[j, k]
             if field:
+                if stats.dd is not None:
+                    pieces.setdefault("null_cost", []).append(stats.dd)
                 self._field_pieces(stats, proj, norm, previous, pieces)
                 previous = (stats.zs[-1], norm[-1])
                 if stats.calibration is not None:
@@ -442,11 +501,12 @@ class Scanner:
             found = Field(
                 cat("projection"), cat("norm"), cat("spin"), cat("ignition"), cat("diagonal"),
                 _low_rank(cat("calibration")) if "calibration" in pieces else None,
+                cat("null_cost") if "null_cost" in pieces else None,
             )  # fmt: skip
         return Scan(spins, costs, cands, found)
 
     def _centred(self, inner: np.ndarray, sum_a: np.ndarray, sum_b: np.ndarray) -> np.ndarray:
-        if not self.offset_free:
+        if not self.offset_free or self.profiled:  # profiled: the offsets are projected out
             return inner
         return inner - np.conj(sum_a) * sum_b / self.w_sum
 
@@ -455,6 +515,8 @@ class Scanner:
         zd = self._centred(st.zd, st.zs, np.full_like(st.zs, self.d_sum))
         zz = np.maximum(self._centred(st.zz, st.zs, st.zs).real, 1e-300)
         dd = self.dd - (abs(self.d_sum) ** 2 / self.w_sum if self.offset_free else 0.0)
+        if st.dd is not None:
+            dd = st.dd
         u = np.exp(1j * self.values["phase"])
         if self.alpha_free and self.phase_free:
             gain = zd / zz
@@ -469,7 +531,7 @@ class Scanner:
         else:
             gain = np.full(zd.shape, u)
             cost = dd - 2.0 * (np.conj(u) * zd).real + zz
-        if self.offset_free:
+        if self.offset_free and not self.profiled:
             offset = (self.d_sum - gain * st.zs) / self.w_sum
         else:
             offset = np.zeros(zd.shape, complex)
@@ -489,6 +551,25 @@ class Scanner:
         if self.offset_free:
             values.update(offset_x=float(off.real), offset_y=float(off.imag))
         return Candidate(0.0, values)
+
+    def _unbalance_values(self, values: dict[str, float], coef: np.ndarray) -> None:
+        """The free unbalance and offsets of a profiled trial from the coefficients of
+        its basis (:meth:`_profiled`): a complex gain on each kind's template."""
+        known = self.setup.unbalance()
+        i = 0
+        for (x, y), base, (kx, ky) in (
+            (("cg_offset_x", "cg_offset_y"), BASE_CG_OFFSET_M, known[:2]),
+            (("tilt_x", "tilt_y"), BASE_TILT_RAD, known[2:]),
+        ):
+            if x in self.free or y in self.free:
+                g = complex(coef[i]) * base
+                if x in self.free:
+                    values[x] = float(kx + g.real)
+                if y in self.free:
+                    values[y] = float(ky + g.imag)
+                i += 1
+        if self.offset_free:
+            values.update(offset_x=float(coef[i].real), offset_y=float(coef[i].imag))
 
     def _field_pieces(self, st: _Stats, proj, norm, previous, pieces) -> None:
         """Normalised overlaps of neighbouring templates: ``|<a, b>|``, or ``Re <a, b>``

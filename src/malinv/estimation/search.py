@@ -18,11 +18,13 @@ estimate can be trusted (:meth:`Search.trusted`): it describes the track
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
 from ..dynamics.integrator import StepControl
 from ..dynamics.missile import Missile
+from ..dynamics.start import START_MODELS
 from ..errors import ComputationError
 from ..parameters import MAX_SPIN_REV_S
 from . import goodness, lsq, scan
@@ -103,6 +105,11 @@ class Search:
         self.field_spins: np.ndarray | None = None
         self._fast: scan.Scanner | None = None
         self._centres: list[float] = []
+        # The scans fit the unbalance too (and detection profiles it) where it is free
+        # and the ignition known (scan.Scanner.profiled).
+        self.profiled = scan.unbalance_free(problem.free) and not (
+            self.ignition_free and problem.setup.ideal
+        )
 
     def scanner(self, index: np.ndarray, grid_cap: int) -> scan.Scanner:
         """A template scanner over the samples ``index``."""
@@ -233,6 +240,52 @@ class Search:
         rss1 = float(residual @ residual)
         snr = (rss0 - rss1) / max(rss1 / max(2 * n - len(p.free), 1), 1e-300)
         return snr * scan.wobble_fraction(p.t[inside], z) >= WOBBLE_TRUST
+
+    def choose_start(self, sol: lsq.Solution, loss: str, f_scale: float) -> lsq.Solution:
+        """The estimate under the start model (:data:`~malinv.dynamics.start.START_MODELS`)
+        that describes the track best, and the problem's setup set to its start.
+
+        ``sol`` is under the problem's start; each other start is polished from it at
+        the scan's coarser accuracy (``COARSE_CONTROL``) and compared with ``sol``'s
+        cost at that accuracy; a start that fits better is polished at full accuracy
+        and kept if it still does. A balanced missile's starts coincide: ``sol`` is
+        returned as it is. A start that does not exist at the estimate (no whirl near
+        the pendulum resonance) is skipped."""
+        p = self.problem
+        if not p.unbalanced:
+            return sol
+
+        def polish(start: str, control: StepControl, x0: np.ndarray, **tolerances):
+            trial = TrackProblem.sharing(p, control)
+            trial.setup = replace(p.setup, start=start)
+            try:
+                return trial, lsq.solve(
+                    trial.residual, trial.residual_and_jacobian, x0, self.lower, self.upper,
+                    loss, f_scale, **tolerances,
+                )  # fmt: skip
+            except FloatingPointError:
+                return trial, None
+            finally:
+                p.n_residual += trial.n_residual
+                p.n_jacobian += trial.n_jacobian
+
+        here = TrackProblem.sharing(p, COARSE_CONTROL)
+        r = here.residual(sol.x)
+        p.n_residual += 1
+        best_cost, best_start, best_x = lsq.cost_of(r, loss, f_scale), p.setup.start, sol.x
+        for start in START_MODELS:
+            if start == p.setup.start:
+                continue
+            _, rough = polish(start, COARSE_CONTROL, sol.x, **COARSE_TOLERANCES)
+            if rough is not None and rough.cost < best_cost:
+                best_cost, best_start, best_x = rough.cost, start, rough.x
+        if best_start == p.setup.start:
+            return sol
+        trial, polished = polish(best_start, p.control, best_x)
+        if polished is None or polished.cost >= sol.cost:
+            return sol
+        p.setup = trial.setup
+        return polished
 
 
 class LocalFits:

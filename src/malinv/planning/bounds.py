@@ -19,7 +19,7 @@ from ..dynamics.simulation import Setup
 from ..errors import InputError
 from ..estimation.problem import TrackProblem
 from ..estimation.uncertainty import information_inverse
-from ..parameters import DEFAULT_FREE, DEFAULT_VALUES, expand_names
+from ..parameters import BALANCED_FREE, DEFAULT_VALUES, expand_names
 
 
 def _ar1_filter(jac: np.ndarray, rho: float, inverse: bool) -> np.ndarray:
@@ -49,7 +49,7 @@ def noise_covariances(
     values: dict[str, float],
     noise_m: float,
     missile: Missile | str = "report-typical",
-    free: tuple[str, ...] | list[str] = DEFAULT_FREE,
+    free: tuple[str, ...] | list[str] = BALANCED_FREE,
     units: str = "consistent",
     noise_rho: float = 0.0,
     inertia_rate_terms: bool = False,
@@ -103,7 +103,7 @@ def cramer_rao(
     values: dict[str, float],
     noise_m: float,
     missile: Missile | str = "report-typical",
-    free: tuple[str, ...] | list[str] = DEFAULT_FREE,
+    free: tuple[str, ...] | list[str] = BALANCED_FREE,
     units: str = "consistent",
     inertia_rate_terms: bool = False,
     noise_rho: float = 0.0,

@@ -35,7 +35,7 @@ from ..dynamics.simulation import UNIT_SYSTEMS, default_times, sample_count, sim
 from ..errors import InputError
 from ..io.track import MIN_SAMPLES, Track
 from ..limits import Range, decimal
-from ..parameters import DEFAULT_FREE, DEFAULT_VALUES, expand_names
+from ..parameters import BALANCED_FREE, DEFAULT_VALUES, expand_names
 from ..units import INCH_M
 
 
@@ -242,8 +242,9 @@ def _bias(
     truth = setting.values()
     t, x, y = true_track(missile, setting, {term: size}, units)
     track = Track(t, x, y, "in", source=f"<budget {term}>")
-    sol = local_fit(track, truth, missile, [n for n in free if n not in DEFAULT_FREE], units=units)
-    names = expand_names(list(DEFAULT_FREE) + free, "design", "free")
+    extra = [n for n in free if n not in BALANCED_FREE]
+    sol = local_fit(track, truth, missile, extra, units=units, default_free=BALANCED_FREE)
+    names = expand_names(list(BALANCED_FREE) + free, "design", "free")
     fitted = dict(truth, **dict(zip(names, sol.x, strict=True)))
     if fitted["alpha"] < 0:  # the same track: (alpha, phase) ~ (-alpha, phase + pi)
         fitted["alpha"], fitted["phase"] = -fitted["alpha"], fitted["phase"] + math.pi
@@ -418,7 +419,7 @@ def design(
         ring_radius_in = limits.RING.check(ring_radius_in, src, "ring_radius_in", INCH_M, "in")
     units = limits.choice(units, UNIT_SYSTEMS, src, "units")
     extra = expand_names(limits.names(free, src, "free"), src, "free")
-    names = expand_names(list(DEFAULT_FREE) + extra, src, "free")
+    names = expand_names(list(BALANCED_FREE) + extra, src, "free")
     sizes = check_sizes(sizes, src, "sizes")
     at = spins if budget_spins is None else limits.values(budget_spins, src, "budget_spins",
                                                           limits.SPIN)  # fmt: skip

@@ -35,7 +35,7 @@ from ..dynamics.missile import Missile, load_missile
 from ..dynamics.simulation import UNIT_SYSTEMS, default_times, sample_count
 from ..errors import InputError
 from ..io.track import MIN_SAMPLES, Track
-from ..parameters import DEFAULT_FREE, expand_names
+from ..parameters import BALANCED_FREE, expand_names, is_length
 from ..units import INCH_M
 from .design import Setting, check_sizes, true_track
 
@@ -243,13 +243,20 @@ def study(
                       for v in limits.pair(offset_in, src, "offset_in"))  # fmt: skip
     perturb = check_sizes(perturb, src, "perturb")
     free = limits.names(free, src, "free")
-    names = expand_names(list(DEFAULT_FREE) + free, src, "free")
+    names = expand_names(list(BALANCED_FREE) + free, src, "free")
     kinds = ("fit", "filter") if estimator == "both" else (estimator,)
     total = runs * len(spins) * len(kinds) * len(t)
     limits.samples(total, src, "runs", limits.MAX_STUDY_SAMPLES,
                    f"the {runs * len(spins) * len(kinds)} tracks to estimate (fewer runs, "
                    "spins or samples)")  # fmt: skip
     m = load_missile(missile)
+    # The study fits a balanced missile (its unbalance at the missile file's values)
+    # unless ``free`` names the unbalance: the bound it compares with is the same.
+    held = {
+        name: value / (INCH_M if is_length(name) else 1.0)
+        for name, value in m.unbalance.items()
+        if name not in names
+    }
     result = StudyResult(m.name, {
         "spins": spins, "alpha": alpha, "phase": phase, "rate_hz": rate_hz,
         "duration_s": duration_s, "noise_in": noise_in, "runs": runs, "seed": seed,
@@ -265,8 +272,9 @@ def study(
                                        units, noise_rho)  # fmt: skip
         q = t_quantile(2 * len(setting.times()) - len(names))
         for kind in kinds:
-            batch = fit_many(tracks, missile=m, free=free, estimator=kind, workers=workers,
-                             executor=executor, progress=progress, units=units)  # fmt: skip
+            batch = fit_many(tracks, missile=m, free=free, fixed=held, estimator=kind,
+                             workers=workers, executor=executor, progress=progress,
+                             units=units)  # fmt: skip
             rows = batch.to_records()
             ok = [r for r in rows if r["status"] == "ok"]
             table = []

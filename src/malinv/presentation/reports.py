@@ -20,7 +20,7 @@ import math
 from ..parameters import PARAMETERS
 
 # Text display units: alpha in mrad reads better; the JSON stays in rad.
-_DISPLAY = {"alpha": (1e3, "mrad")}
+_DISPLAY = {"alpha": (1e3, "mrad"), "tilt_x": (1e3, "mrad"), "tilt_y": (1e3, "mrad")}
 _RELATIVE = ("alpha", "spin", "thrust_scale")
 
 
@@ -134,6 +134,37 @@ def follow_line(result) -> str:
     return f"t = {result.t[-1]:.4f} s, {result.n_samples} samples: " + ", ".join(parts) + flag
 
 
+def _balancer(name: str, v: dict) -> str:
+    angle = (
+        f" at {v['angle_deg']:.1f} +/- {v['angle_stderr_deg']:.2g} deg"
+        if v["angle_deg"] is not None
+        else ""
+    )
+    return (
+        f"    {name:<18} {_fmt(v['magnitude'], 4):>10} +/- {_fmt(v['magnitude_stderr'], 2):<8} "
+        f"{v['unit']:<7}{angle}"
+    )
+
+
+def _unbalance_lines(r) -> list[str]:
+    """The start model and the unbalance in a balancing machine's units (ISO 21940:
+    static and couple unbalance, magnitude and angle from x' toward y')."""
+    u = getattr(r, "unbalance", None)
+    if u is None:
+        return []
+    start = getattr(r, "start", "straight")
+    lines = [
+        f"  start of the track: {start} (the start model that describes it best)",
+        "  unbalance, as a balancing machine states it (angle from x' toward y'):",
+        _balancer("static unbalance", u["static"]),
+        _balancer("couple unbalance", u["couple"]),
+    ]
+    eq = u.get("equivalent_static")
+    if eq is not None:
+        lines.append(_balancer("equivalent static", eq) + "  (what the data determine)")
+    return lines
+
+
 def _join(lines: list[str]) -> str:
     return "\n".join(line.rstrip() for line in lines)
 
@@ -193,6 +224,7 @@ def _body(r, correlation_threshold: float) -> list[str]:
     phase = r.parameters["phase"]
     if phase.free and phase.identifiable:
         lines.append(f"  (phase = {math.degrees(phase.value):.2f} deg)")
+    lines.extend(_unbalance_lines(r))
     corr = []
     names = list(r.correlation.names)
     for i, a in enumerate(names):
