@@ -126,3 +126,31 @@ def test_the_unbalance_is_reported_in_a_balancers_units():
     assert "static unbalance" in report and "g mm^2" in report and "equivalent static" in report
     assert any("not separated" in w and "not a failure" in w for w in result.warnings)
     assert result.to_dict()["start"] == result.start
+
+
+def null_cases():
+    for kind in (*KINDS, "before"):
+        for spin in SPINS:
+            fast = (kind, spin) == ("static", 5.0)
+            marks = () if fast else (pytest.mark.slow,)
+            yield pytest.param(kind, spin, fast, marks=marks, id=f"{kind}-{spin:g}")
+
+
+@pytest.mark.parametrize(("kind", "spin", "narrow"), list(null_cases()))
+def test_no_malalignment_with_unbalance_is_not_detected(kind, spin, narrow):
+    """alpha = 0 with unbalance: not detected at the calibrated false-alarm rate (the
+    null field profiles the unbalance), with an upper limit, and a measurement. The
+    default case searches the stand's spin range (a narrower scan), the slow ones +-50
+    rev/s."""
+    track, ignition = unbalanced_track(kind, spin, "straight", seed=3, alpha=0.0)
+    result = fit(
+        track,
+        fixed={"ignition_time": ignition} if ignition else None,
+        spin_range=(spin - 3.0, spin + 3.0) if narrow else None,
+    )
+    det = result.detection
+    assert not det.detected, det
+    assert "unbalance profiled" in det.method
+    assert 0.0 < det.alpha_upper95 < 0.05e-3  # the unbalance fixes the spin: a tight limit
+    assert result.measurement, result.warnings
+    assert abs(result.value("spin") - spin) < 3 * result.parameters["spin"].stderr
