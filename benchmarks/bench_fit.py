@@ -14,6 +14,10 @@ in one run:
 - the command line ``malinv fit TRACK.csv`` as a subprocess (warm model cache),
   median wall time; and where the in-process time goes.
 
+The fits are the balanced ones (``fixed={"unbalance": 0}``, ``--fix unbalance=0``), the
+baseline's model; ``bench_fit_unbalance.py`` times the default fit, the unbalance free,
+against them.
+
 Targets: the no-guess fit at least 100 times faster than the baseline (aim 300), with
 estimates within 0.1 standard errors of the baseline's; the command line at most 1 s
 (aim 0.5 s). A missed target is reported, not an error.
@@ -55,6 +59,7 @@ CLI_REPEATS = 7
 SPEED_TARGET, SPEED_AIM = 100.0, 300.0
 CLI_TARGET_S, CLI_AIM_S = 1.0, 0.5
 AGREE_STDERR = 0.1
+BALANCED = {"unbalance": 0}
 DOC = Path(__file__).parents[1] / "docs" / "benchmarks.md"
 
 
@@ -81,12 +86,12 @@ def baseline_fit(track, setup: Setup, truth: dict) -> tuple[float, np.ndarray]:
 
 
 def malinv_fit(track) -> tuple[float, object]:
-    fit(track)  # warm
+    fit(track, fixed=BALANCED)  # warm
     times = []
     result = None
     for _ in range(REPEATS):
         begin = time.perf_counter()
-        result = fit(track)
+        result = fit(track, fixed=BALANCED)
         times.append(time.perf_counter() - begin)
     return statistics.median(times), result
 
@@ -112,7 +117,7 @@ def breakdown(track) -> dict[str, float]:
     try:
         begin = time.perf_counter()
         for _ in range(REPEATS):
-            fit(track)
+            fit(track, fixed=BALANCED)
         total = (time.perf_counter() - begin) / REPEATS
     finally:
         scan.Scanner.profile = scan_profile
@@ -135,8 +140,8 @@ def cli_times(track) -> tuple[float, float, float]:
             subprocess.run([*exe, *args], check=True, capture_output=True)
             return time.perf_counter() - begin
 
-        wall(["fit", str(path)])
-        fits = [wall(["fit", str(path)]) for _ in range(CLI_REPEATS)]
+        wall(["fit", str(path), "--fix", "unbalance=0"])
+        fits = [wall(["fit", str(path), "--fix", "unbalance=0"]) for _ in range(CLI_REPEATS)]
         bare = [wall(["--version"]) for _ in range(CLI_REPEATS)]
         imports = [
             wall(["cache", "info"]) for _ in range(CLI_REPEATS)

@@ -357,7 +357,10 @@ def _estimator_args(p: argparse.ArgumentParser, loss: bool) -> None:
         "--missile", help="bundled name or TOML path (default: the log's, else report-typical)"
     )
     _names_arg(p)
-    p.add_argument("--fix", action=_Merged, default="", help="NAME=VALUE,... fixed parameters")
+    p.add_argument(
+        "--fix", action=_Merged, default="",
+        help="NAME=VALUE,... fixed parameters (unbalance=0: a balanced missile)",
+    )  # fmt: skip
     if loss:
         p.add_argument("--loss", choices=("linear", "soft_l1", "huber"), default="linear",
                        help="least-squares loss (soft_l1, huber: robust to outliers)")  # fmt: skip

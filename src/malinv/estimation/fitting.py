@@ -13,7 +13,9 @@ layer:
    could be in a wrong basin of the spin without it showing
    (:meth:`~malinv.estimation.search.Search.trusted`), the next stage: the other
    spectral lines, then the whole spin range on the full track.
-5. **Finish** (:func:`malinv.estimation.pipeline.finish`): the uncertainty, the
+5. **Start model**: with unbalance, the estimate polished under each start model,
+   the best kept (:meth:`~malinv.estimation.search.Search.choose_start`).
+6. **Finish** (:func:`malinv.estimation.pipeline.finish`): the uncertainty, the
    calibrated detection, identifiability, the result.
 """
 
@@ -138,12 +140,15 @@ def fit(
         Missile (or bundled name / TOML path) that was fired; default: the log's
         ``# missile:`` line, else ``report-typical``.
     free
-        Parameters to estimate besides the default alpha, phase and spin:
+        Parameters to estimate besides the defaults (alpha, phase, spin and the
+        unbalance: ``cg_offset_x``, ``cg_offset_y``, ``tilt_x``, ``tilt_y``):
         ``ignition_time``, ``offset`` (both ``offset_x`` and ``offset_y``),
-        ``thrust_scale``.
+        ``thrust_scale``, and a kind of unbalance the missile file gives (known, so
+        fixed unless named here; ``unbalance`` names all four).
     fixed
         Parameters held at a value (removed from the free set), e.g.
-        ``{"spin": 5.0}``. Units: rad, rev/s, s, the track's length unit, 1.
+        ``{"spin": 5.0}``; ``{"unbalance": 0}`` is a balanced missile. Units: rad,
+        rev/s, s, the track's length unit, 1.
     loss
         ``"linear"`` (least squares, the default: maximum likelihood for Gaussian
         noise, with the intervals that go with it), ``"soft_l1"`` or ``"huber"``
