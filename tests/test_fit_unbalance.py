@@ -11,10 +11,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import malinv
-from malinv import fit, simulate
+from malinv import Track, fit, simulate
 from malinv.dynamics.simulation import default_times
 from malinv.units import INCH_M
 
@@ -154,3 +155,22 @@ def test_no_malalignment_with_unbalance_is_not_detected(kind, spin, narrow):
     assert 0.0 < det.alpha_upper95 < 0.05e-3  # the unbalance fixes the spin: a tight limit
     assert result.measurement, result.warnings
     assert abs(result.value("spin") - spin) < 3 * result.parameters["spin"].stderr
+
+
+@pytest.mark.slow
+def test_a_track_before_ignition_that_no_start_model_describes_is_warned_about():
+    """The missile released 0.37 s before the track starts (straight, CG 0.01 in): at the
+    track's start it swings in a state none of the start models has; the 0.3 s before
+    the ignition fail the goodness tests under each, and the fit says so. From the
+    straight start at the track's first sample there is no such warning."""
+    t = np.arange(-370, 1501) / 1000
+    warned = []
+    for t0 in (0.0, -0.37):
+        run = simulate("report-typical", ALPHA, PHASE, 5.0, t=t[t >= t0], ignition_time=0.3,
+                       cg_offset_x=0.01 * INCH_M, t0=t0)  # fmt: skip
+        keep = run.t >= 0
+        rng = np.random.default_rng(2)
+        x, y = (v[keep] + rng.normal(0, 0.02 * INCH_M, keep.sum()) for v in (run.x, run.y))
+        result = fit(Track(run.t[keep], x, y, "in"), fixed={"ignition_time": 0.3})
+        warned.append(any("contradicts every start model" in w for w in result.warnings))
+    assert warned == [False, True]

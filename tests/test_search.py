@@ -1,4 +1,4 @@
-"""The fit's global search: the global optimum on every valid track.
+"""The fit's global search: the global optimum on every valid track, balanced or not.
 
 "Global" means no local fit, the one started at the truth included, reaches a lower
 cost. The grid is dense in spin (every 0.1 rev/s: the basins of the cost are about
@@ -24,10 +24,15 @@ def _truth(rng: np.random.Generator, spin: float) -> dict:
     }
 
 
-def _check(track, truth, free=(), near=True, **truth_extra):
-    result = fit(track, free=free)
+BALANCED = {"unbalance": 0}
+
+
+def _check(track, truth, free=(), near=True, fixed=BALANCED, **truth_extra):
+    """The fit is global and near the truth; balanced tracks are fitted balanced
+    (``fixed={"unbalance": 0}``), the unbalanced ones with the defaults (``fixed=None``)."""
+    result = fit(track, free=free, fixed=fixed)
     start = dict(truth, **truth_extra)
-    assert_global(track, result, start, free=free)
+    assert_global(track, result, start, free=free, fixed=fixed)
     assert result.converged and result.detection.detected
     if near:
         for name, value in start.items():
@@ -133,3 +138,51 @@ def test_short_tracks():
         truth["alpha"] = 5e-3
         track = noisy_track(**truth, seed=6000 + k, t_end=t_end)
         _check(track, truth)
+
+
+UNBALANCE = {"cg_offset_x": 0.005 * 0.0254, "cg_offset_y": -0.003 * 0.0254, "tilt_x": 3e-5,
+             "tilt_y": 5e-5}  # fmt: skip
+
+
+def _unbalanced(truth: dict, seed: int, start: str, **kwargs):
+    from malinv import simulate
+    from malinv.dynamics.simulation import default_times
+
+    t_end, rate = kwargs.pop("t_end", 1.2), kwargs.pop("rate", 1000.0)
+    run = simulate("report-typical", *truth.values(), t=default_times(t_end, rate),
+                   start=start, **UNBALANCE, **kwargs)  # fmt: skip
+    return run.to_track(noise=0.02, seed=seed)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("start", ["straight", "whirl"])
+def test_unbalanced_every_half_rev_per_second_from_0_to_15(start):
+    """With the unbalance in the truth (CG offset and tilt) and free in the fit."""
+    rng = np.random.default_rng(2027)
+    for k, spin in enumerate(np.round(np.arange(0.5, 15.0001, 0.5), 1)):
+        truth = _truth(rng, float(spin))
+        result = _check(_unbalanced(truth, 7000 + k, start), truth, fixed=None)
+        assert result.measurement, (spin, result.warnings)
+
+
+@pytest.mark.slow
+def test_unbalanced_high_and_negative_spins():
+    rng = np.random.default_rng(6)
+    for k, spin in enumerate([22.3, 36.8, -7.3, -31.1]):
+        truth = _truth(rng, spin)
+        truth["alpha"] *= 4
+        result = _check(_unbalanced(truth, 8000 + k, "whirl"), truth, fixed=None)
+        assert result.measurement, (spin, result.warnings)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("ignition", [0.05, 0.4])
+def test_unbalanced_ignition_known_anywhere_in_the_track(ignition):
+    rng = np.random.default_rng(int(ignition * 100) + 1)
+    truth = _truth(rng, 6.6)
+    track = _unbalanced(truth, 9000, "whirl", t_end=2.0, ignition_time=ignition)
+    fixed = {"ignition_time": ignition}
+    result = fit(track, fixed=fixed)
+    assert_global(track, result, truth, fixed=fixed)
+    alpha = result.parameters["alpha"]
+    assert result.measurement and abs(alpha.value - truth["alpha"]) < 5 * alpha.stderr

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -208,6 +208,9 @@ def fit(
     chosen = s.choose_start(sol, loss, prep.f_scale)
     if chosen is not sol:
         sol, fit_ok = chosen, s.verdict(chosen.residual, chosen.x)
+    start_warning = s.before_ignition(sol.residual, problem.full(sol.x)["ignition_time"])
+    if start_warning:
+        prep = replace(prep, notes=(*prep.notes, start_warning))
     values_hat = canonical(problem.full(sol.x), "phase" in problem.free)
     residual, jac = sol.residual, sol.jacobian
     if values_hat["alpha"] != problem.full(sol.x)["alpha"]:

@@ -711,8 +711,8 @@ def _warnings(
             f"their combination, the equivalent static unbalance {eq['magnitude']:.4g} +/- "
             f"{eq['magnitude_stderr']:.2g} g mm at {eq['angle_deg']:.1f} deg (a CG offset of "
             f"({offset}) {eq['cg_offset_unit']} with no tilt). This is information, not a "
-            "failure: alpha is determined (a track that starts before ignition, or a second "
-            "spin, separates them)."
+            "failure: alpha is determined. A known couple unbalance (a balancing machine's, in "
+            "the missile file's [unbalance]) gives the static one, and the other way round."
         )
     for group in unc.confounded:
         if set(group) <= set(UNBALANCE):

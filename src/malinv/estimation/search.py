@@ -287,6 +287,34 @@ class Search:
         p.setup = trial.setup
         return polished
 
+    def before_ignition(self, residual: np.ndarray, ignition_time: float) -> str | None:
+        """A warning when the part of the track before the ignition (at least
+        ``MIN_BEFORE`` samples) contradicts the start model of an unbalanced missile:
+        its residuals (m) fail the goodness-of-fit tests there (the estimate chose the
+        start that fits best, so every start fails). None when they pass, the missile
+        is balanced or there is no such part."""
+        p = self.problem
+        before = np.flatnonzero(p.t < ignition_time)
+        if not p.unbalanced or len(before) < MIN_BEFORE:
+            return None
+        part = np.concatenate([residual[before], residual[p.n + before]])
+        sigma = math.sqrt(float(part @ part) / len(part))
+        verdict = goodness.assess(
+            p.t[before], part, len(before), len(part), sigma, self.stated_noise, (),
+            self.length_m, self.length_unit,
+        )  # fmt: skip
+        if verdict.ok:
+            return None
+        return (
+            f"before the ignition ({len(before)} samples) the track contradicts every start "
+            f"model ({'; '.join(verdict.reasons)}): the stand did not leave the missile "
+            "hanging straight, at its equilibrium or in its steady whirl; check the track's "
+            "start and the ignition time."
+        )
+
+
+MIN_BEFORE = 50
+
 
 class LocalFits:
     """Local least-squares fits from a search's candidates; keeps the best solution."""
