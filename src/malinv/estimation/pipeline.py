@@ -443,6 +443,8 @@ def _wald(free: list[str], values: dict[str, float], covariance: np.ndarray) -> 
     the likelihood ratio against no malalignment would need the unbalance's own
     global fit; the Wald statistic equals it for a strong signal, and is used only
     where it is overwhelming (the strong-signal path of detection)."""
+    if "alpha" not in free:
+        return 0.0
     index = [free.index(n) for n in ("alpha", "phase") if n in free]
     block = covariance[np.ix_(index, index)]
     if not np.all(np.isfinite(block)):

@@ -270,6 +270,9 @@ class Scanner:
         Most points of the uniform grid of the delay scan.
     t0_s
         Time of the start state (the track's first sample), s.
+    profile_unbalance
+        With the unbalance free and the ignition known, fit the unbalance at each trial
+        too (:meth:`_profiled`); else the unbalance stays at the missile's values.
     """
 
     def __init__(
@@ -284,6 +287,7 @@ class Scanner:
         ignition_free: bool = False,
         grid_cap: int = 4096,
         t0_s: float = 0.0,
+        profile_unbalance: bool = True,
     ) -> None:
         self.setup = setup
         self.t0 = float(t0_s)
@@ -298,7 +302,7 @@ class Scanner:
         self.delay = ignition_free and setup.ideal
         # With the unbalance free and the ignition known, each trial's profile fits the
         # unbalance too: its templates are projected out of the malalignment's.
-        self.profiled = unbalance_free(free) and not self.delay
+        self.profiled = profile_unbalance and unbalance_free(free) and not self.delay
         if self.delay:
             self._grid(grid_cap)
             start = float(self.ignition_times[0])

@@ -22,13 +22,15 @@ from dataclasses import replace
 
 import numpy as np
 
+from .._special import chi2_sf
 from ..dynamics.integrator import StepControl
 from ..dynamics.missile import Missile
 from ..dynamics.start import START_MODELS
 from ..errors import ComputationError
-from ..parameters import MAX_SPIN_REV_S
+from ..parameters import MAX_SPIN_REV_S, UNBALANCE
 from . import goodness, lsq, scan
 from .problem import TrackProblem
+from .uncertainty import information_inverse
 
 STAGES = (0, 1, 2)
 TRUST_LINE_P = 0.01
@@ -111,12 +113,13 @@ class Search:
             self.ignition_free and problem.setup.ideal
         )
 
-    def scanner(self, index: np.ndarray, grid_cap: int) -> scan.Scanner:
-        """A template scanner over the samples ``index``."""
+    def scanner(self, index: np.ndarray, grid_cap: int, profiled: bool = True) -> scan.Scanner:
+        """A template scanner over the samples ``index``; ``profiled``: with the
+        unbalance fitted at each trial where :attr:`profiled`."""
         p = self.problem
         return scan.Scanner(
             p.setup, p.t[index], self.z[index], p.free, p.values, self.ignitions, self.burn,
-            self.ignition_free, grid_cap, p.t0,
+            self.ignition_free, grid_cap, p.t0, profiled,
         )  # fmt: skip
 
     def burn_window(self) -> tuple[float, float]:
@@ -136,7 +139,10 @@ class Search:
         if stage == 2:
             return self._full_scan(count, refine)
         if self._fast is None:
-            self._fast = self.scanner(self.fast_index, scan.FAST_GRID)
+            # The fast path's scans are the balanced ones (cheap); the trust test sends
+            # a track they do not describe to the whole range, where the unbalance is
+            # profiled.
+            self._fast = self.scanner(self.fast_index, scan.FAST_GRID, profiled=False)
             self._centres = self._fast.centres(MAX_SPIN_REV_S, self.burn_window())
         centres = self._centres[:2] if stage == 0 else self._centres[2:]
         spins = self._fast.window_spins(centres, self.spin_range)
@@ -252,7 +258,7 @@ class Search:
         returned as it is. A start that does not exist at the estimate (no whirl near
         the pendulum resonance) is skipped."""
         p = self.problem
-        if not p.unbalanced:
+        if not p.unbalanced or not self._unbalance_significant(sol):
             return sol
 
         def polish(start: str, control: StepControl, x0: np.ndarray, **tolerances):
@@ -287,6 +293,25 @@ class Search:
         p.setup = trial.setup
         return polished
 
+    def _unbalance_significant(self, sol: lsq.Solution) -> bool:
+        """Whether the estimate's unbalance is known and nonzero, or free and
+        significant: its Wald statistic (the free components together, which the data
+        may determine only in combination) above the chi-square's ``START_P`` quantile.
+        Only then do the start models differ by more than the noise."""
+        p = self.problem
+        values = p.full(sol.x)
+        if any(values[n] != 0.0 for n in UNBALANCE if n not in p.free):
+            return True
+        index = [p.free.index(n) for n in UNBALANCE if n in p.free]
+        if not index:
+            return False
+        dof = max(2 * p.n - len(p.free), 1)
+        sigma2 = float(sol.residual @ sol.residual) / dof
+        cov = information_inverse(sol.jacobian)[np.ix_(index, index)] * sigma2
+        x = sol.x[index]
+        wald = float(x @ np.linalg.pinv(cov) @ x)
+        return not math.isfinite(wald) or chi2_sf(wald, len(index)) < START_P
+
     def before_ignition(self, residual: np.ndarray, ignition_time: float) -> str | None:
         """A warning when the part of the track before the ignition (at least
         ``MIN_BEFORE`` samples) contradicts the start model of an unbalanced missile:
@@ -314,6 +339,7 @@ class Search:
 
 
 MIN_BEFORE = 50
+START_P = 1e-3
 
 
 class LocalFits:

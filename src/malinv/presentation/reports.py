@@ -154,7 +154,8 @@ def _unbalance_lines(r) -> list[str]:
         return []
     start = getattr(r, "start", "straight")
     lines = [
-        f"  start of the track: {start} (the start model that describes it best)",
+        f"  start of the track: {start} (of the start models, the one that fits best where "
+        "the unbalance is significant)",
         "  unbalance, as a balancing machine states it (angle from x' toward y'):",
         _balancer("static unbalance", u["static"]),
         _balancer("couple unbalance", u["couple"]),
