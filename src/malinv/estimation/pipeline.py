@@ -32,7 +32,7 @@ from . import detection as det
 from . import goodness, logs, outliers
 from .problem import TrackProblem, check_clock, check_spin_range, resolve_parameters
 from .result import FitResult, Solve, build_result
-from .search import Search
+from .search import Search, unbalance_significant
 from .uncertainty import Uncertainty, information_inverse, noise_from_differences
 
 if TYPE_CHECKING:
@@ -294,7 +294,10 @@ def finish(prep: Prepared, outcome: Outcome, started: float) -> FitResult:
         not_determined.update(group)
     if detection is not None and not detection.detected:
         # The spin also sets the unbalance's torques: with the unbalance free it stays.
-        thrust_only = [n for n in THRUST_ONLY if not (n == "spin" and problem.unbalanced)]
+        keep_spin = problem.unbalanced and unbalance_significant(
+            problem, problem.vector(values_hat), residual, jac
+        )
+        thrust_only = [n for n in THRUST_ONLY if not (n == "spin" and keep_spin)]
         not_determined.update(n for n in thrust_only if n in free_names)
     if "alpha" in free_names and no_alpha_info:
         not_determined.add("alpha")

@@ -295,22 +295,9 @@ class Search:
 
     def _unbalance_significant(self, sol: lsq.Solution) -> bool:
         """Whether the estimate's unbalance is known and nonzero, or free and
-        significant: its Wald statistic (the free components together, which the data
-        may determine only in combination) above the chi-square's ``START_P`` quantile.
-        Only then do the start models differ by more than the noise."""
-        p = self.problem
-        values = p.full(sol.x)
-        if any(values[n] != 0.0 for n in UNBALANCE if n not in p.free):
-            return True
-        index = [p.free.index(n) for n in UNBALANCE if n in p.free]
-        if not index:
-            return False
-        dof = max(2 * p.n - len(p.free), 1)
-        sigma2 = float(sol.residual @ sol.residual) / dof
-        cov = information_inverse(sol.jacobian)[np.ix_(index, index)] * sigma2
-        x = sol.x[index]
-        wald = float(x @ np.linalg.pinv(cov) @ x)
-        return not math.isfinite(wald) or chi2_sf(wald, len(index)) < START_P
+        significant (:func:`unbalance_significant`): only then do the start models
+        differ by more than the noise."""
+        return unbalance_significant(self.problem, sol.x, sol.residual, sol.jacobian)
 
     def before_ignition(self, residual: np.ndarray, ignition_time: float) -> str | None:
         """A warning when the part of the track before the ignition (at least
@@ -339,6 +326,28 @@ class Search:
 
 
 MIN_BEFORE = 50
+
+
+def unbalance_significant(
+    p: TrackProblem, x: np.ndarray, residual: np.ndarray, jacobian: np.ndarray
+) -> bool:
+    """Whether the unbalance at the free parameters ``x`` is known and nonzero, or free
+    and significant: its Wald statistic (the free components together, which the data
+    may determine only in combination) has a chi-square p-value below ``START_P``."""
+    values = p.full(x)
+    if any(values[n] != 0.0 for n in UNBALANCE if n not in p.free):
+        return True
+    index = [p.free.index(n) for n in UNBALANCE if n in p.free]
+    if not index:
+        return False
+    dof = max(2 * p.n - len(p.free), 1)
+    sigma2 = float(residual @ residual) / dof
+    cov = information_inverse(jacobian)[np.ix_(index, index)] * sigma2
+    u = np.asarray(x)[index]
+    wald = float(u @ np.linalg.pinv(cov) @ u)
+    return not math.isfinite(wald) or chi2_sf(wald, len(index)) < START_P
+
+
 START_P = 1e-3
 
 
