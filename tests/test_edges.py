@@ -30,9 +30,10 @@ def _weak(spin: float, bounds: float, seed: int, phase: float = 0.3):
 
 @pytest.fixture(scope="module")
 def ambiguous():
-    # 5 bounds at 5 rev/s; this noise puts the best fit at 14 rev/s (a wrong basin).
+    # 5 bounds at 5 rev/s; this noise puts the best fit at 14 rev/s (a wrong basin). The
+    # balanced fit, whose bound _weak uses (the unbalance free widens it, uncertainty.md).
     alpha, track = _weak(5.0, 5.0, 3)
-    return alpha, malinv.fit(track)
+    return alpha, malinv.fit(track, fixed={"unbalance": 0})
 
 
 def test_a_weak_signal_at_a_wrong_spin_says_so_and_its_interval_covers(ambiguous):
@@ -68,7 +69,7 @@ def test_weak_signals_intervals_cover(spin):
     covered = []
     for seed in range(12):
         alpha, track = _weak(spin, 4.0, 100 + seed)
-        ci = malinv.fit(track).parameters["alpha"].ci95
+        ci = malinv.fit(track, fixed={"unbalance": 0}).parameters["alpha"].ci95
         covered.append(ci[0] <= alpha <= ci[1])
     assert sum(covered) >= 11  # at least 95% of 12, allowing one miss
 
@@ -79,7 +80,8 @@ def noise_track():
 
 
 def test_the_filter_states_the_fit_s_detection_and_upper_limit(noise_track):
-    fit, flt = malinv.fit(noise_track), malinv.filter(noise_track)
+    # The filter fixes the unbalance (it does not estimate it yet): the balanced fit.
+    fit, flt = malinv.fit(noise_track, fixed={"unbalance": 0}), malinv.filter(noise_track)
     for result in (fit, flt):
         assert not result.detection.detected
         assert result.detection.alpha_upper95 is not None

@@ -11,17 +11,25 @@ import pytest
 from conftest import noisy_track
 from malinv import Track, fit
 from malinv.dynamics.simulation import default_times
+from malinv.parameters import BALANCED_FREE, DEFAULT_FREE
 from malinv.planning.bounds import cramer_rao
 
 INCH = 0.0254
 
 
-def test_stderr_matches_the_cramer_rao_bound():
-    """At the truth the reported standard errors are the bound's to within 10%."""
+@pytest.mark.parametrize("unbalance", ["free", "fixed"])
+def test_stderr_matches_the_cramer_rao_bound(unbalance):
+    """At the truth the reported standard errors are the bound's to within 10%, with
+    the unbalance free (the default) and fixed (``fixed={"unbalance": 0}``), each
+    against the bound of its own free set."""
     truth = {"alpha": 3e-3, "phase": 0.7, "spin": 5.3}
-    bound = cramer_rao(default_times(), truth, 0.02 * INCH)
-    result = fit(noisy_track(**truth, seed=31))
+    free = DEFAULT_FREE if unbalance == "free" else BALANCED_FREE
+    bound = cramer_rao(default_times(), truth, 0.02 * INCH, free=free)
+    track = noisy_track(**truth, seed=31)
+    result = fit(track, fixed=None if unbalance == "free" else {"unbalance": 0})
+    assert result.names == free
     for name, crb in bound.items():
+        crb = crb / INCH if name.startswith("cg_offset") else crb  # the track's unit
         assert result.parameters[name].stderr == pytest.approx(crb, rel=0.1), name
 
 
