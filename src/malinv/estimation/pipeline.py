@@ -27,7 +27,7 @@ from ..errors import ComputationError, InputError
 from ..io.columns import ColumnMap
 from ..io.samples import MAX_LENGTH_M
 from ..io.track import Track, as_track
-from ..parameters import DEFAULT_FREE, MAX_ALPHA_RAD, THRUST_ONLY
+from ..parameters import DEFAULT_FREE, MAX_ALPHA_RAD, THRUST_ONLY, UNBALANCE
 from . import detection as det
 from . import goodness, logs, outliers
 from .problem import TrackProblem, check_clock, check_spin_range, resolve_parameters
@@ -283,11 +283,19 @@ def finish(prep: Prepared, outcome: Outcome, started: float) -> FitResult:
         sigma0 = math.sqrt(float(residual @ residual) / max(2 * problem.n - len(free_names), 1))
     detection, confidence = _detection(s, statistic, no_alpha_info, sigma0)
     fit_ok = o.goodness
-    if detection is not None and not detection.detected and fit_ok.on_bound:
+    # An unbalance component the data do not determine (no effect, or only in a
+    # combination) on a bound of its search is no sign that the model fails either.
+    loose = {n for n in unc.no_effect if n in UNBALANCE}
+    for group in unc.confounded:
+        loose.update(n for n in group if n in UNBALANCE)
+    ignore = tuple(sorted(loose))
+    if detection is not None and not detection.detected:
         # With nothing detected alpha is an upper limit and the thrust-only parameters
         # are not determined: one on a bound of its search is no sign that the model
         # fails.
-        fit_ok = s.verdict(residual, problem.vector(values_hat), ("alpha", *THRUST_ONLY))
+        ignore = ("alpha", *THRUST_ONLY, *ignore)
+    if fit_ok.on_bound and ignore:
+        fit_ok = s.verdict(residual, problem.vector(values_hat), ignore)
     advice = () if fit_ok.ok else _advice(prep, residual, values_hat)
     not_determined = set(unc.no_effect)
     for group in unc.confounded:
