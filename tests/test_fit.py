@@ -226,7 +226,8 @@ def _check_fit_figure(figures, png, printed) -> None:
     np.testing.assert_allclose(rx.get_xydata(), np.column_stack([t, x - fx]), rtol=0, atol=1e-15)
     np.testing.assert_allclose(ry.get_xydata(), np.column_stack([t, y - fy]), rtol=0, atol=1e-15)
     rss = float(np.sum((x - fx) ** 2 + (y - fy) ** 2))
-    assert math.sqrt(rss / (2 * len(t) - 3)) == pytest.approx(sigma, rel=1e-9)
+    free = sum(v["free"] for v in printed["parameters"].values())  # the unbalance's too
+    assert math.sqrt(rss / (2 * len(t) - free)) == pytest.approx(sigma, rel=1e-9)
 
 
 @pytest.mark.parametrize(

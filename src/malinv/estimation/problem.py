@@ -242,6 +242,8 @@ def resolve_parameters(
     }
     defaults = [n for n in default_free if n not in given]
     names = [n for n in expand_names(defaults + extra, "fit", "free") if n not in fixed_si]
+    # The unbalance last, as in PARAMETERS (the balanced order is unchanged).
+    names = [n for n in names if n not in UNBALANCE] + [n for n in names if n in UNBALANCE]
     if not names:
         raise InputError("fit", "fixed", "every parameter is fixed: nothing to estimate")
     values = dict(DEFAULT_VALUES)
