@@ -21,6 +21,10 @@ in one run:
 Each in-process figure is measured twice (``busy.py``): on the machine as it is, and
 with a CPU burner process beside it; the ratios are within one mode.
 
+The fits are the balanced ones (``fixed={"unbalance": 0}``, ``--fix unbalance=0``), the
+baseline's model; ``bench_fit_unbalance.py`` times the default fit, the unbalance free,
+against them.
+
 Targets: the no-guess fit at least 100 times faster than the baseline with a busy core
 (aim 300), with estimates within 0.1 standard errors of the baseline's; an AR(1) track
 at most 2 times the white one's time; the command line at most 1 s (aim 0.5 s). A
@@ -68,6 +72,7 @@ AGREE_STDERR = 0.1
 AR1_RHOS = (0.5, 0.9)
 AR1_TARGET = 2.0
 PASS_REPEATS = 15
+BALANCED = {"unbalance": 0}
 DOC = Path(__file__).parents[1] / "docs" / "benchmarks.md"
 
 
@@ -94,12 +99,12 @@ def baseline_fit(track, setup: Setup, truth: dict) -> tuple[float, np.ndarray]:
 
 
 def malinv_fit(track) -> tuple[float, object]:
-    fit(track)  # warm
+    fit(track, fixed=BALANCED)  # warm
     times = []
     result = None
     for _ in range(REPEATS):
         begin = time.perf_counter()
-        result = fit(track)
+        result = fit(track, fixed=BALANCED)
         times.append(time.perf_counter() - begin)
     return statistics.median(times), result
 
@@ -125,7 +130,7 @@ def breakdown(track) -> dict[str, float]:
     try:
         begin = time.perf_counter()
         for _ in range(REPEATS):
-            fit(track)
+            fit(track, fixed=BALANCED)
         total = (time.perf_counter() - begin) / REPEATS
     finally:
         scan.Scanner.profile = scan_profile
@@ -148,8 +153,8 @@ def cli_times(track) -> tuple[float, float, float]:
             subprocess.run([*exe, *args], check=True, capture_output=True)
             return time.perf_counter() - begin
 
-        wall(["fit", str(path)])
-        fits = [wall(["fit", str(path)]) for _ in range(CLI_REPEATS)]
+        wall(["fit", str(path), "--fix", "unbalance=0"])
+        fits = [wall(["fit", str(path), "--fix", "unbalance=0"]) for _ in range(CLI_REPEATS)]
         bare = [wall(["--version"]) for _ in range(CLI_REPEATS)]
         imports = [
             wall(["cache", "info"]) for _ in range(CLI_REPEATS)
@@ -198,10 +203,10 @@ def physical_limit(track, truth: dict) -> dict[str, float]:
     TrackProblem.residual = counted("residual", res)
     TrackProblem.residual_and_jacobian = counted("jacobian", jac)
     try:
-        local_fit(track, truth)
+        local_fit(track, truth, fixed=BALANCED)
         local = dict(counts)
         counts.update(residual=0, jacobian=0)
-        fit(track)
+        fit(track, fixed=BALANCED)
         full = dict(counts)
     finally:
         TrackProblem.residual, TrackProblem.residual_and_jacobian = res, jac

@@ -52,7 +52,7 @@ from ..errors import ComputationError, IncompleteTrack, InputError
 from ..io.columns import ColumnMap, as_column_map
 from ..io.sources import is_stdin
 from ..io.track import Track, read_track
-from ..parameters import MAX_CG_OFFSET_M, MAX_TILT_RAD, TWO_PI, is_length
+from ..parameters import BALANCED_FREE, MAX_CG_OFFSET_M, MAX_TILT_RAD, TWO_PI, is_length
 from ..presentation.reports import filter_report
 from . import logs, lsq, ukf
 from .pipeline import Outcome, Prepared, check_control, finish, prepare
@@ -499,7 +499,7 @@ def filter(
     opts = _checked(options)
     prep = prepare(
         log, missile, free, fixed, "consistent", False, noise, spin_range, thrust, opts.control,
-        columns, length_unit, time_unit, "filter",
+        columns, length_unit, time_unit, "filter", BALANCED_FREE,
     )  # fmt: skip
     problem = prep.problem
     _check_free(problem)

@@ -13,7 +13,9 @@ layer:
    could be in a wrong basin of the spin without it showing
    (:meth:`~malinv.estimation.search.Search.trusted`), the next stage: the other
    spectral lines, then the whole spin range on the full track.
-5. **Finish** (:func:`malinv.estimation.pipeline.finish`): the uncertainty, the
+5. **Start model**: with unbalance, the estimate polished under each start model,
+   the best kept (:meth:`~malinv.estimation.search.Search.choose_start`).
+6. **Finish** (:func:`malinv.estimation.pipeline.finish`): the uncertainty, the
    calibrated detection, identifiability, the result.
 """
 
@@ -21,7 +23,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -35,7 +37,7 @@ from ..dynamics.simulation import Setup
 from ..errors import InputError
 from ..io.columns import ColumnMap
 from ..io.track import Track
-from ..parameters import MAX_SPIN_REV_S, canonical
+from ..parameters import DEFAULT_FREE, MAX_SPIN_REV_S, canonical
 from . import lsq
 from .pipeline import Outcome, check_span, check_track, finish, prepare
 from .problem import TrackProblem, resolve_parameters
@@ -78,10 +80,13 @@ def local_fit(
     units: str = "consistent",
     inertia_rate_terms: bool = False,
     control: StepControl | None = None,
+    default_free: tuple[str, ...] = DEFAULT_FREE,
 ) -> lsq.Solution:
     """A local least-squares fit from ``start`` (no search): what a fit started at a
     given point reaches. Arguments as for :func:`fit`; ``start`` gives values (SI,
-    spin in rev/s) for the free parameters it names, the rest start at defaults.
+    spin in rev/s) for the free parameters it names, the rest start at defaults;
+    ``default_free`` is what is free without being named (as for
+    :func:`~malinv.estimation.problem.resolve_parameters`).
 
     Returns the solver's :class:`~malinv.estimation.lsq.Solution` (its ``cost`` is half the sum
     of squared residuals in m^2).
@@ -91,7 +96,7 @@ def local_fit(
     m = load_missile(missile)
     free_names, values = resolve_parameters(
         track, limits.names(free, "local_fit", "free"),
-        limits.fixed_values(fixed, "local_fit", "fixed"), m.unbalance,
+        limits.fixed_values(fixed, "local_fit", "fixed"), m.unbalance, default_free,
     )  # fmt: skip
     start = limits.fixed_values(start, "local_fit", "start")
     values.update({k: v for k, v in start.items() if k in free_names})
@@ -135,12 +140,15 @@ def fit(
         Missile (or bundled name / TOML path) that was fired; default: the log's
         ``# missile:`` line, else ``report-typical``.
     free
-        Parameters to estimate besides the default alpha, phase and spin:
+        Parameters to estimate besides the defaults (alpha, phase, spin and the
+        unbalance: ``cg_offset_x``, ``cg_offset_y``, ``tilt_x``, ``tilt_y``):
         ``ignition_time``, ``offset`` (both ``offset_x`` and ``offset_y``),
-        ``thrust_scale``.
+        ``thrust_scale``, and a kind of unbalance the missile file gives (known, so
+        fixed unless named here; ``unbalance`` names all four).
     fixed
         Parameters held at a value (removed from the free set), e.g.
-        ``{"spin": 5.0}``. Units: rad, rev/s, s, the track's length unit, 1.
+        ``{"spin": 5.0}``; ``{"unbalance": 0}`` is a balanced missile. Units: rad,
+        rev/s, s, the track's length unit, 1.
     loss
         ``"linear"`` (least squares, the default: maximum likelihood for Gaussian
         noise, with the intervals that go with it), ``"soft_l1"`` or ``"huber"``
@@ -197,6 +205,12 @@ def fit(
     )  # fmt: skip
     problem, s = prep.problem, prep.search
     sol, fit_ok, n_starts = s.solve(loss, prep.f_scale, opts.exhaustive)
+    chosen = s.choose_start(sol, loss, prep.f_scale)
+    if chosen is not sol:
+        sol, fit_ok = chosen, s.verdict(chosen.residual, chosen.x)
+    start_warning = s.before_ignition(sol.residual, problem.full(sol.x)["ignition_time"])
+    if start_warning:
+        prep = replace(prep, notes=(*prep.notes, start_warning))
     values_hat = canonical(problem.full(sol.x), "phase" in problem.free)
     residual, jac = sol.residual, sol.jacobian
     if values_hat["alpha"] != problem.full(sol.x)["alpha"]:

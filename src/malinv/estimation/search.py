@@ -18,15 +18,19 @@ estimate can be trusted (:meth:`Search.trusted`): it describes the track
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
+from .._special import chi2_sf
 from ..dynamics.integrator import StepControl
 from ..dynamics.missile import Missile
+from ..dynamics.start import START_MODELS
 from ..errors import ComputationError
-from ..parameters import MAX_SPIN_REV_S
+from ..parameters import MAX_SPIN_REV_S, UNBALANCE
 from . import goodness, lsq, scan
 from .problem import TrackProblem
+from .uncertainty import information_inverse
 
 STAGES = (0, 1, 2)
 TRUST_LINE_P = 0.01
@@ -103,13 +107,19 @@ class Search:
         self.field_spins: np.ndarray | None = None
         self._fast: scan.Scanner | None = None
         self._centres: list[float] = []
+        # The scans fit the unbalance too (and detection profiles it) where it is free
+        # and the ignition known (scan.Scanner.profiled).
+        self.profiled = scan.unbalance_free(problem.free) and not (
+            self.ignition_free and problem.setup.ideal
+        )
 
-    def scanner(self, index: np.ndarray, grid_cap: int) -> scan.Scanner:
-        """A template scanner over the samples ``index``."""
+    def scanner(self, index: np.ndarray, grid_cap: int, profiled: bool = True) -> scan.Scanner:
+        """A template scanner over the samples ``index``; ``profiled``: with the
+        unbalance fitted at each trial where :attr:`profiled`."""
         p = self.problem
         return scan.Scanner(
             p.setup, p.t[index], self.z[index], p.free, p.values, self.ignitions, self.burn,
-            self.ignition_free, grid_cap, p.t0,
+            self.ignition_free, grid_cap, p.t0, profiled,
         )  # fmt: skip
 
     def burn_window(self) -> tuple[float, float]:
@@ -129,7 +139,10 @@ class Search:
         if stage == 2:
             return self._full_scan(count, refine)
         if self._fast is None:
-            self._fast = self.scanner(self.fast_index, scan.FAST_GRID)
+            # The fast path's scans are the balanced ones (cheap); the trust test sends
+            # a track they do not describe to the whole range, where the unbalance is
+            # profiled.
+            self._fast = self.scanner(self.fast_index, scan.FAST_GRID, profiled=False)
             self._centres = self._fast.centres(MAX_SPIN_REV_S, self.burn_window())
         centres = self._centres[:2] if stage == 0 else self._centres[2:]
         spins = self._fast.window_spins(centres, self.spin_range)
@@ -249,6 +262,109 @@ class Search:
         rss1 = float(residual @ residual)
         snr = (rss0 - rss1) / max(rss1 / max(2 * n - len(p.free), 1), 1e-300)
         return snr * scan.wobble_fraction(p.t[inside], z) >= WOBBLE_TRUST
+
+    def choose_start(self, sol: lsq.Solution, loss: str, f_scale: float) -> lsq.Solution:
+        """The estimate under the start model (:data:`~malinv.dynamics.start.START_MODELS`)
+        that describes the track best, and the problem's setup set to its start.
+
+        ``sol`` is under the problem's start; each other start is polished from it at
+        the scan's coarser accuracy (``COARSE_CONTROL``) and compared with ``sol``'s
+        cost at that accuracy; a start that fits better is polished at full accuracy
+        and kept if it still does. A balanced missile's starts coincide: ``sol`` is
+        returned as it is. A start that does not exist at the estimate (no whirl near
+        the pendulum resonance) is skipped."""
+        p = self.problem
+        if not p.unbalanced or not self._unbalance_significant(sol):
+            return sol
+
+        def polish(start: str, control: StepControl, x0: np.ndarray, **tolerances):
+            trial = TrackProblem.sharing(p, control)
+            trial.setup = replace(p.setup, start=start)
+            try:
+                return trial, lsq.solve(
+                    trial.residual, trial.residual_and_jacobian, x0, self.lower, self.upper,
+                    loss, f_scale, **tolerances,
+                )  # fmt: skip
+            except FloatingPointError:
+                return trial, None
+            finally:
+                p.n_residual += trial.n_residual
+                p.n_jacobian += trial.n_jacobian
+
+        here = TrackProblem.sharing(p, COARSE_CONTROL)
+        r = here.residual(sol.x)
+        p.n_residual += 1
+        best_cost, best_start, best_x = lsq.cost_of(r, loss, f_scale), p.setup.start, sol.x
+        for start in START_MODELS:
+            if start == p.setup.start:
+                continue
+            _, rough = polish(start, COARSE_CONTROL, sol.x, **COARSE_TOLERANCES)
+            if rough is not None and rough.cost < best_cost:
+                best_cost, best_start, best_x = rough.cost, start, rough.x
+        if best_start == p.setup.start:
+            return sol
+        trial, polished = polish(best_start, p.control, best_x)
+        if polished is None or polished.cost >= sol.cost:
+            return sol
+        p.setup = trial.setup
+        return polished
+
+    def _unbalance_significant(self, sol: lsq.Solution) -> bool:
+        """Whether the estimate's unbalance is known and nonzero, or free and
+        significant (:func:`unbalance_significant`): only then do the start models
+        differ by more than the noise."""
+        return unbalance_significant(self.problem, sol.x, sol.residual, sol.jacobian)
+
+    def before_ignition(self, residual: np.ndarray, ignition_time: float) -> str | None:
+        """A warning when the part of the track before the ignition (at least
+        ``MIN_BEFORE`` samples) contradicts the start model of an unbalanced missile:
+        its residuals (m) fail the goodness-of-fit tests there (the estimate chose the
+        start that fits best, so every start fails). None when they pass, the missile
+        is balanced or there is no such part."""
+        p = self.problem
+        before = np.flatnonzero(p.t < ignition_time)
+        if not p.unbalanced or len(before) < MIN_BEFORE:
+            return None
+        part = np.concatenate([residual[before], residual[p.n + before]])
+        sigma = math.sqrt(float(part @ part) / len(part))
+        verdict = goodness.assess(
+            p.t[before], part, len(before), len(part), sigma, self.stated_noise, (),
+            self.length_m, self.length_unit,
+        )  # fmt: skip
+        if verdict.ok:
+            return None
+        return (
+            f"before the ignition ({len(before)} samples) the track contradicts every start "
+            f"model ({'; '.join(verdict.reasons)}): the stand did not leave the missile "
+            "hanging straight, at its equilibrium or in its steady whirl; check the track's "
+            "start and the ignition time."
+        )
+
+
+MIN_BEFORE = 50
+
+
+def unbalance_significant(
+    p: TrackProblem, x: np.ndarray, residual: np.ndarray, jacobian: np.ndarray
+) -> bool:
+    """Whether the unbalance at the free parameters ``x`` is known and nonzero, or free
+    and significant: its Wald statistic (the free components together, which the data
+    may determine only in combination) has a chi-square p-value below ``START_P``."""
+    values = p.full(x)
+    if any(values[n] != 0.0 for n in UNBALANCE if n not in p.free):
+        return True
+    index = [p.free.index(n) for n in UNBALANCE if n in p.free]
+    if not index:
+        return False
+    dof = max(2 * p.n - len(p.free), 1)
+    sigma2 = float(residual @ residual) / dof
+    cov = information_inverse(jacobian)[np.ix_(index, index)] * sigma2
+    u = np.asarray(x)[index]
+    wald = float(u @ np.linalg.pinv(cov) @ u)
+    return not math.isfinite(wald) or chi2_sf(wald, len(index)) < START_P
+
+
+START_P = 1e-3
 
 
 class LocalFits:

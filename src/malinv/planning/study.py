@@ -40,7 +40,7 @@ from ..dynamics.simulation import UNIT_SYSTEMS, default_times, sample_count
 from ..errors import InputError
 from ..io.track import MIN_SAMPLES, Track
 from ..parameters import (
-    DEFAULT_FREE,
+    BALANCED_FREE,
     MAX_CG_OFFSET_M,
     MAX_TILT_RAD,
     UNBALANCE,
@@ -264,7 +264,7 @@ def study(
                       for v in limits.pair(offset_in, src, "offset_in"))  # fmt: skip
     perturb = check_sizes(perturb, src, "perturb")
     free = limits.names(free, src, "free")
-    names = expand_names(list(DEFAULT_FREE) + free, src, "free")
+    names = expand_names(list(BALANCED_FREE) + free, src, "free")
     kinds = ("fit", "filter") if estimator == "both" else (estimator,)
     total = runs * len(spins) * len(kinds) * len(t)
     limits.samples(total, src, "runs", limits.MAX_STUDY_SAMPLES,
@@ -285,6 +285,13 @@ def study(
             raise InputError("study", "unbalance_spread", f"expected two sizes >= 0 (CG offset "
                              f"in, at most {most[0]:.3g}; tilt rad, at most {most[1]:g}), and no "
                              "unbalance values with it")  # fmt: skip
+    # The study fits a balanced missile (its unbalance at the missile file's values)
+    # unless ``free`` names the unbalance: the bound it compares with is the same.
+    held = {
+        name: value / (INCH_M if is_length(name) else 1.0)
+        for name, value in m.unbalance.items()
+        if name not in names
+    }
     result = StudyResult(m.name, {
         "spins": spins, "alpha": alpha, "phase": phase, "rate_hz": rate_hz,
         "duration_s": duration_s, "noise_in": noise_in, "runs": runs, "seed": seed,
@@ -313,8 +320,9 @@ def study(
                                        units, noise_rho)  # fmt: skip
         q = t_quantile(2 * len(setting.times()) - len(names))
         for kind in kinds:
-            batch = fit_many(tracks, missile=m, free=free, estimator=kind, workers=workers,
-                             executor=executor, progress=progress, units=units)  # fmt: skip
+            batch = fit_many(tracks, missile=m, free=free, fixed=held, estimator=kind,
+                             workers=workers, executor=executor, progress=progress,
+                             units=units)  # fmt: skip
             rows = batch.to_records()
             ok = [r for r in rows if r["status"] == "ok"]
             table = []
