@@ -25,6 +25,9 @@ from malinv.estimation import filtering, ukf
 from malinv.io.track import read_track, write_log
 from malinv.presentation.reports import follow_line
 
+# The filter estimates the unbalance only when asked (--free unbalance); the fits it is
+# compared with hold it at the missile file's values too.
+BALANCED = {"unbalance": 0}
 DATA = Path(__file__).parents[1] / "data"
 TRUTH = json.loads((DATA / "truth.json").read_text())
 INCH = 0.0254
@@ -145,7 +148,7 @@ def _compare(result, fit, names=("alpha", "phase", "spin"), within=0.2):
 @pytest.mark.parametrize("name", ["log_hot_motor.csv", "log_cold_motor.csv", "track_5rps.csv"])
 def test_the_filter_agrees_with_the_fit_on_the_bundled_data(name):
     result = malinv.filter(DATA / name)
-    fit = malinv.fit(DATA / name)
+    fit = malinv.fit(DATA / name, fixed=BALANCED)
     assert result.estimator == "ukf" and result.measurement and result.detection.detected
     _compare(result, fit)
     lo, hi = result.nis_band
@@ -158,7 +161,7 @@ def test_the_filter_agrees_with_the_fit_on_the_bundled_data(name):
 @pytest.mark.parametrize("spin", [0.0, 2.0, 15.0, -10.0])
 def test_the_filter_agrees_with_the_fit_across_spins(spin):
     track = malinv.simulate("report-typical", 2.5e-3, -1.1, spin).to_track(0.02, 11)
-    _compare(malinv.filter(track), malinv.fit(track))
+    _compare(malinv.filter(track), malinv.fit(track, fixed=BALANCED))
 
 
 @pytest.mark.parametrize(
@@ -206,7 +209,7 @@ def test_the_filter_reaches_the_fits_optimum_on_a_dense_grid_of_spins():
     for k, spin in enumerate(spins):
         alpha, phase = rng.uniform(0.5e-3, 5e-3), rng.uniform(-np.pi, np.pi)
         track = malinv.simulate("report-typical", alpha, phase, spin).to_track(0.02, 1000 + k)
-        fit, result = malinv.fit(track), malinv.filter(track)
+        fit, result = malinv.fit(track, fixed=BALANCED), malinv.filter(track)
         for name in ("alpha", "phase", "spin"):
             d = result.value(name) - fit.value(name)
             if name == "phase":
@@ -219,7 +222,7 @@ def test_optional_parameters_are_states():
     track = malinv.read_track(DATA / "track_delayed.csv")
     free = ["ignition_time", "offset"]
     result = malinv.filter(track, free=free)
-    fit = malinv.fit(track, free=free)
+    fit = malinv.fit(track, free=free, fixed=BALANCED)
     names = ("alpha", "phase", "spin", "ignition_time", "offset_x", "offset_y")
     _compare(result, fit, names, within=0.3)
     assert set(result.history.values) == {"alpha", "phase", "spin", "ignition_time",
@@ -237,7 +240,7 @@ def test_a_wrong_start_does_not_matter(monkeypatch):
     monkeypatch.setattr(filtering, "_starts", wrong)
     result = malinv.filter(track)
     assert abs(result.pass_summaries[0]["start_spin"] - 5.45) < 0.05
-    _compare(result, malinv.fit(track))
+    _compare(result, malinv.fit(track, fixed=BALANCED))
 
 
 def test_a_hot_motor_log_gives_an_unbiased_alpha_with_the_measured_thrust():

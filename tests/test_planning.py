@@ -330,8 +330,9 @@ def test_a_term_that_shows_is_the_one_the_goodness_of_fit_flags(size, shows):
     line = next(b for b in plan.budget[7.5] if b.term == "thrust_timing")
     assert line.shows is shows
     run = malinv.simulate(perturbed(m, "thrust_timing", size)[0], 1e-3, 0.0, 7.5)
-    results = [malinv.fit(run.to_track(0.02, seed), missile=m, spin_range=(6.5, 8.5))
-               for seed in range(5)]  # fmt: skip
+    # The budget is the balanced fit's (the unbalance held at the missile file's values).
+    results = [malinv.fit(run.to_track(0.02, seed), missile=m, spin_range=(6.5, 8.5),
+                          fixed={"unbalance": 0}) for seed in range(5)]  # fmt: skip
     assert all(r.goodness.on_bound == () for r in results)
     flagged = [not r.measurement for r in results]
     assert all(flagged) if shows else not any(flagged)
