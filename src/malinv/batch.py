@@ -60,11 +60,17 @@ if TYPE_CHECKING:
 
 ESTIMATORS = ("fit", "filter")
 HEAD = ("track", "status", "error")
-TAIL = ("noise_sigma", "converged", "detected", "seconds", "warnings", "measurement", "key")
+TAIL = (
+    "noise_sigma", "converged", "detected", "seconds", "warnings", "measurement",
+    "not_a_measurement", "length_unit", "alpha_lower95", "alpha_upper95", "spec", "acceptance",
+    "key",
+)  # fmt: skip
 HAC = tuple(f"{name}_stderr_hac" for name in PARAMETERS)  # Newey-West, after the contract's
 COLUMNS = HEAD + tuple(c for name in PARAMETERS for c in (name, f"{name}_stderr")) + TAIL + HAC
 FLAG_COLUMNS = ("converged", "detected", "measurement")
-TEXT_COLUMNS = ("track", "status", "error", "warnings", "key")
+TEXT_COLUMNS = (
+    "track", "status", "error", "warnings", "not_a_measurement", "length_unit", "acceptance", "key",
+)  # fmt: skip
 IN_FLIGHT_PER_WORKER = 4
 OUTSIDE_CAPACITY = 64  # workers assumed behind an outside executor (Dask)
 MAX_TRACK_BYTES = 1 << 30  # as the track reader's limit: larger files are not read
@@ -86,6 +92,7 @@ class Settings:
     units: str = "consistent"
     inertia_rate_terms: bool = False
     columns: ColumnMap | None = None
+    spec: float | None = None
 
     def identity(self) -> str:
         """The options as text, for a track's key (a missile by its contents)."""
@@ -104,6 +111,8 @@ class Settings:
         }  # fmt: skip
         if self.columns is not None:  # absent without a map: earlier results keep their keys
             options["columns"] = self.columns.text()
+        if self.spec is not None:  # as the map: absent without a spec
+            options["spec"] = self.spec
         return json.dumps(options, sort_keys=True)
 
     def run(self, track):
@@ -117,11 +126,12 @@ class Settings:
         if self.estimator == "filter":
             from .estimation.filtering import filter as run_filter
 
-            return run_filter(track, **kwargs)
+            return run_filter(track, **kwargs).with_spec(self.spec)
         from .estimation.fitting import fit
 
-        return fit(track, loss=self.loss, units=self.units,
-                   inertia_rate_terms=self.inertia_rate_terms, **kwargs)  # fmt: skip
+        result = fit(track, loss=self.loss, units=self.units,
+                     inertia_rate_terms=self.inertia_rate_terms, **kwargs)  # fmt: skip
+        return result.with_spec(self.spec)
 
 
 def _digest(data: bytes) -> str:
@@ -190,7 +200,12 @@ def _number(value: float | None) -> str:
 
 def row_of(label: str, result, key: str = "") -> dict[str, str]:
     """The batch row of a finished estimate (values and standard errors in the
-    result's units: rad, rev/s, s, the track's length unit, 1)."""
+    result's units: rad, rev/s, s, the track's length unit (``length_unit``), 1).
+    ``alpha_lower95`` and ``alpha_upper95`` are alpha's one-sided 95% limits
+    (:func:`malinv.estimation.acceptance.alpha_limits`), empty when the result gives
+    none; ``spec`` and ``acceptance`` the verdict against a spec, empty without one."""
+    from .estimation.acceptance import alpha_limits
+
     row = {"track": label, "status": "ok", "error": ""}
     for name in PARAMETERS:
         est = result.parameters[name]
@@ -198,6 +213,9 @@ def row_of(label: str, result, key: str = "") -> dict[str, str]:
         row[f"{name}_stderr"] = _number(est.stderr)
         row[f"{name}_stderr_hac"] = _number(est.stderr_hac)
     det = result.detection
+    limits = alpha_limits(result)
+    lower, upper = (None, None) if isinstance(limits, str) else limits
+    verdict = result.acceptance
     row.update({
         "noise_sigma": _number(result.noise_sigma),
         "converged": "true" if result.converged else "false",
@@ -205,6 +223,12 @@ def row_of(label: str, result, key: str = "") -> dict[str, str]:
         "seconds": f"{result.seconds:.4f}",
         "warnings": " | ".join(result.warnings),
         "measurement": "true" if result.measurement else "false",
+        "not_a_measurement": " | ".join(result.not_a_measurement),
+        "length_unit": result.length_unit,
+        "alpha_lower95": _number(lower),
+        "alpha_upper95": _number(upper),
+        "spec": "" if verdict is None else _number(verdict.spec),
+        "acceptance": "" if verdict is None else verdict.verdict,
         "key": key,
     })  # fmt: skip
     return row
@@ -683,6 +707,7 @@ def fit_many(
     resume: bool = False,
     tracks_per_task: int = 1,
     columns: ColumnMap | Mapping[str, str] | str | None = None,
+    spec: str | float | None = None,
 ) -> BatchResult:
     """Estimate many tracks or logs: one row each, in input order.
 
@@ -712,6 +737,9 @@ def fit_many(
     columns
         A column map for files with other column names (as for :func:`malinv.fit`);
         it is part of each track's key.
+    spec
+        A limit on alpha (rad, or text with an angle unit: ``"0.5mrad"``): each row's
+        ``acceptance`` verdict (:mod:`malinv.estimation.acceptance`); part of the key.
 
     Returns
     -------
@@ -738,9 +766,13 @@ def fit_many(
         raise InputError("fit_many", "output", f"expected a path, got {type(output).__name__}")
     if missile is not None:
         missile = load_missile(missile)
+    if spec is not None:
+        from .estimation.acceptance import parse_spec
+
+        spec = parse_spec(spec, "fit_many", "spec")
     settings = Settings(
         estimator, missile, _names(free), _fixed(fixed), loss, thrust, noise,
-        _range(spin_range), units, inertia_rate_terms, as_column_map(columns),
+        _range(spin_range), units, inertia_rate_terms, as_column_map(columns), spec,
     )  # fmt: skip
     _check(settings)
     keys = [key_of(item, settings) for item in items]

@@ -285,6 +285,16 @@ def _path(text: str) -> str:
     return text
 
 
+def _spec(text: str) -> float:
+    """An option type: a spec on alpha, a value with an angle unit (0.5mrad), in rad."""
+    from .estimation.acceptance import parse_spec
+
+    try:
+        return parse_spec(text)
+    except InputError as exc:
+        raise argparse.ArgumentTypeError(exc.problem) from None
+
+
 def parse_names(text: str, flag: str) -> list[str]:
     """Parse ``NAME,...`` (``--free``); ``offset`` stands for both offsets."""
     from .parameters import expand_names
@@ -379,6 +389,12 @@ def _estimator_args(p: argparse.ArgumentParser, loss: bool) -> None:
         help='the file\'s names for the channels: t=Time,x="Point 1 X [mm]",y=... (repeatable)',
     )
     p.add_argument("--profile", help="a lab profile (TOML) whose [columns] names the channels")
+    p.add_argument(
+        "--spec",
+        type=_spec,
+        help="the limit on alpha, with its unit (0.5mrad, 500urad): a PASS, FAIL or "
+        "INCONCLUSIVE verdict (docs/acceptance.md)",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -604,7 +620,7 @@ def _cmd_fit(args: argparse.Namespace) -> int:
         units=args.units,
         inertia_rate_terms=args.inertia_rates,
         **_estimator_arguments(args),
-    )
+    ).with_spec(args.spec)
     text = dumps(result.to_dict())
     _write_outputs(args, inputs, text, figure=lambda: fit_figure(result))
     print(text if args.json else result.report(), file=_console(args.output, args.plot))
@@ -677,6 +693,7 @@ def _cmd_filter(args: argparse.Namespace) -> int:
     inputs = [p for p in (args.log, args.missile) if p]
     _check_outputs(args, inputs)
     result = _follow(args, kwargs) if args.follow else run_filter(args.log, **kwargs)
+    result = result.with_spec(args.spec)
     text = dumps(result.to_dict())
     _write_outputs(args, inputs, text, figure=lambda: filter_figure(result),
                    history=lambda: format_history(result))  # fmt: skip
@@ -700,7 +717,7 @@ def _cmd_batch(args: argparse.Namespace) -> int:
             tracks, loss=args.loss, estimator=args.estimator, units=args.units,
             inertia_rate_terms=args.inertia_rates, workers=args.jobs, executor=executor,
             progress=True if sys.stderr.isatty() else None, output=args.output,
-            resume=args.resume, **kwargs,
+            resume=args.resume, spec=args.spec, **kwargs,
         )  # fmt: skip
     finally:
         if client is not None:

@@ -43,6 +43,7 @@ _BASE: dict[str, tuple[float, tuple[int, int, int]]] = {
     "kgf": (STANDARD_GRAVITY_M_S2, (1, 1, -2)),
     "rad": (1.0, (0, 0, 0)),
     "mrad": (0.001, (0, 0, 0)),
+    "urad": (1e-6, (0, 0, 0)),
     "deg": (math.pi / 180.0, (0, 0, 0)),
     "1": (1.0, (0, 0, 0)),
 }
@@ -70,7 +71,7 @@ DIMENSION_NAMES = {
     TORQUE: "a torque (e.g. N*m, lbf*in, lbf*ft)",
     ROTARY_DAMPING: "a rotary damping (e.g. N*m*s, lbf*in*s)",
     ACCELERATION: "an acceleration (e.g. m/s^2, ft/s^2)",
-    ANGLE: "an angle (rad, mrad, deg)",
+    ANGLE: "an angle (rad, mrad, urad, deg)",
     RATE: "an angular rate (rad/s)",
 }
 

@@ -11,7 +11,7 @@ CONVENTIONS.md). Text reports live in :mod:`malinv.presentation.reports`, figure
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +20,7 @@ from ..dynamics.missile import Missile
 from ..io.track import Track
 from ..parameters import PARAMETERS, THRUST_ONLY, is_length, unit_of, wrap_phase
 from ..presentation.reports import fit_report
+from .acceptance import Acceptance, judge, parse_spec
 from .detection import ConfidenceSet, Detection, SpinCandidate
 from .goodness import Goodness
 from .uncertainty import Uncertainty, information_inverse, t_quantile
@@ -225,6 +226,8 @@ class FitResult:
     not_a_measurement
         Why the values are not a measurement, in words (empty when they are); each is
         also the first of the warnings.
+    acceptance
+        The verdict against a spec on alpha (:meth:`with_spec`), or None.
     spin_candidates
         When the spin is ambiguous (more than one spin fits within the detection's
         calibrated threshold), each candidate, best first (the estimate's own spin
@@ -271,6 +274,7 @@ class FitResult:
     doubts: tuple[str, ...] = ()
     spin_candidates: tuple[SpinCandidate, ...] = ()
     not_a_measurement: tuple[str, ...] = ()
+    acceptance: Acceptance | None = None
 
     def __repr__(self) -> str:
         parts = []
@@ -301,6 +305,14 @@ class FitResult:
     def residual_y(self) -> np.ndarray:
         """Measured minus fitted y, track length unit."""
         return self.y - self.y_fit
+
+    def with_spec(self, spec: str | float | None) -> FitResult:
+        """This result with its :attr:`acceptance` against ``spec``, a limit on alpha
+        (rad, or text with an angle unit: ``"0.5mrad"``; None: no verdict).
+        :mod:`malinv.estimation.acceptance` says how it is decided."""
+        if spec is None:
+            return replace(self, acceptance=None)
+        return replace(self, acceptance=judge(self, parse_spec(spec, "with_spec", "spec")))
 
     def value(self, name: str) -> float:
         """Estimated (or fixed) value of parameter ``name``."""
@@ -339,6 +351,7 @@ class FitResult:
             "warnings": list(self.warnings),
             "thrust": dict(self.thrust),
             "metadata": dict(self.metadata),
+            **({} if self.acceptance is None else {"acceptance": self.acceptance.to_dict()}),
         }
 
     def report(self, correlation_threshold: float = 0.5) -> str:

@@ -139,12 +139,17 @@ def _join(lines: list[str]) -> str:
 
 
 def _header(r) -> list[str]:
-    """The estimator, the track and the verdict."""
-    return [
+    """The estimator, the track, the verdict and, against a spec, the acceptance."""
+    lines = [
         f"malinv {'filter' if r.estimator == 'ukf' else 'fit'} of {r.source or 'a track'}: "
         f"missile {r.missile}, {r.units} units, {r.loss} loss",
         f"  {verdict(r)}",
     ]
+    a = r.acceptance
+    if a is not None:
+        lines.append(f"  acceptance: {a.verdict} against the spec alpha < {a.spec * 1e3:.4g} mrad "
+                     f"({a.reason})")  # fmt: skip
+    return lines
 
 
 def _body(r, correlation_threshold: float) -> list[str]:
