@@ -38,6 +38,8 @@ from .uncertainty import Uncertainty, information_inverse, noise_from_difference
 if TYPE_CHECKING:
     import pandas
 
+_FORCE_NAMES = {"n": "N", "kn": "kN"}  # a load cell's unit as written, not lower case
+
 
 @dataclass
 class Prepared:
@@ -251,6 +253,7 @@ def finish(prep: Prepared, outcome: Outcome, started: float) -> FitResult:
     statistic = _likelihood_ratio(problem, residual)
     thrust_info: dict = {"source": "nominal"}
     if curve is not None:
+        unit = prep.track.channels["thrust"].unit
         thrust_info = {
             "source": "measured",
             "level": curve.level,
@@ -265,6 +268,7 @@ def finish(prep: Prepared, outcome: Outcome, started: float) -> FitResult:
             "level_ok": curve.level_ok,
             "unit_mixup": curve.unit_mixup(),
             "insisted": prep.thrust == "measured",
+            "unit": _FORCE_NAMES.get(unit, unit),  # the log's, for the reports
         }
         extra = _thrust_covariance(problem, values_hat, prep.nominal, curve, jac)
         unc = replace(

@@ -19,7 +19,7 @@ import numpy as np
 from ..dynamics.missile import Missile
 from ..io.track import Track
 from ..parameters import PARAMETERS, THRUST_ONLY, is_length, unit_of, wrap_phase
-from ..presentation.reports import fit_report
+from ..presentation.reports import fit_report, force_in_log_unit
 from .acceptance import Acceptance, judge, parse_spec
 from .detection import ConfidenceSet, Detection, SpinCandidate
 from .goodness import Goodness
@@ -564,7 +564,8 @@ def _warnings(
     if th.get("source") == "measured" and not th["shape_ok"]:
         out.append(
             f"the load cell is not the missile's thrust curve scaled and stretched (rms misfit "
-            f"{th['curve_rms_n']:.3g} N against its noise {th['load_cell_sigma_n']:.3g} N, "
+            f"{force_in_log_unit(th, th['curve_rms_n'])} against its noise "
+            f"{force_in_log_unit(th, th['load_cell_sigma_n'])}, "
             f"p = {th['shape_p']:.2g}): the thrust driving the model is approximate; check the "
             "missile's thrust table."
         )

@@ -35,7 +35,7 @@ from ..dynamics.missile import Missile, load_missile
 from ..dynamics.simulation import UNIT_SYSTEMS, default_times, sample_count
 from ..errors import InputError
 from ..io.track import MIN_SAMPLES, Track
-from ..parameters import DEFAULT_FREE, expand_names
+from ..parameters import DEFAULT_FREE, expand_names, unit_of
 from ..units import INCH_M
 from .design import Setting, check_sizes, true_track
 
@@ -128,7 +128,10 @@ class StudyResult:
         return {
             "missile": self.missile,
             "settings": self.settings,
-            "lines": [dict(vars(x), ratio=x.ratio, honesty=x.honesty) for x in self.lines],
+            "lines": [
+                dict(vars(x), ratio=x.ratio, honesty=x.honesty, unit=unit_of(x.parameter, "m"))
+                for x in self.lines
+            ],
         }
 
     def report(self) -> str:

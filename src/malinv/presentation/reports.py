@@ -17,7 +17,8 @@ from __future__ import annotations
 
 import math
 
-from ..parameters import PARAMETERS
+from ..parameters import PARAMETERS, is_length
+from ..units import INCH_M, LBF_N
 
 # Text display units: alpha in mrad reads better; the JSON stays in rad.
 _DISPLAY = {"alpha": (1e3, "mrad")}
@@ -71,6 +72,17 @@ def _work(r) -> str:
     )
 
 
+# A load cell's units as a log names them (lower case), shown and in N.
+_FORCE_UNITS = {"lbf": ("lbf", LBF_N), "lb": ("lb", LBF_N), "n": ("N", 1.0), "kn": ("kN", 1e3)}
+
+
+def force_in_log_unit(th: dict, newtons: float) -> str:
+    """A force of a measured thrust's record (``thrust`` of a result), in the log's
+    own thrust unit (N when the record names none): ``"1.23 lbf"``."""
+    unit, factor = _FORCE_UNITS.get(str(th.get("unit", "n")).lower(), ("N", 1.0))
+    return f"{newtons / factor:.3g} {unit}"
+
+
 def _thrust_lines(r) -> list[str]:
     th = r.thrust
     lines = []
@@ -78,7 +90,7 @@ def _thrust_lines(r) -> list[str]:
         lines.append(
             f"  thrust: the load cell's (the missile's curve x {th['level']:.4f}, time x "
             f"{th['stretch']:.4f}, onset {th['onset_s']:.4f} s; load-cell noise "
-            f"{th['load_cell_sigma_n']:.3g} N in the stderr)"
+            f"{force_in_log_unit(th, th['load_cell_sigma_n'])} in the stderr)"
         )
     if r.metadata:
         lines.append("  log: " + ", ".join(f"{k} {v}" for k, v in r.metadata.items()))
@@ -303,7 +315,8 @@ def study_report(result) -> str:
     """Text table of a :class:`~malinv.planning.study.StudyResult`: per design point,
     estimator and parameter, the bias, the scatter against the bound, the reported
     standard error over the scatter, the coverage (Newey-West too when the noise is
-    correlated), the detection rate and the failures."""
+    correlated), the detection rate and the failures; in the units of the study's
+    options (lengths in inches, as its offset and noise; the lines hold SI)."""
     s = result.settings
     perturb = ", ".join(f"{k} {v:g}" for k, v in s["perturb"].items()) or "none"
     rho = s.get("noise_rho", 0.0)
@@ -323,14 +336,18 @@ def study_report(result) -> str:
         hac = ""
         if rho:  # the Newey-West intervals, made for correlated noise
             hac = f"{x.mean_stderr_hac / x.sd:>9.3f} {100 * x.coverage_hac:>6.1f}% "
+        k = 1.0 / INCH_M if is_length(x.parameter) else 1.0  # lengths in in, as --offset
         out.append(
-            f"  {x.spin:>6g} {x.estimator:<9} {x.parameter:<13} {x.bias:>11.3g} "
-            f"{x.bias_se:>10.2g} {x.sd:>10.3g} {x.crb:>10.3g} {x.ratio:>8.3f} "
+            f"  {x.spin:>6g} {x.estimator:<9} {x.parameter:<13} {k * x.bias:>11.3g} "
+            f"{k * x.bias_se:>10.2g} {k * x.sd:>10.3g} {k * x.crb:>10.3g} {x.ratio:>8.3f} "
             f"{x.honesty:>6.3f} {100 * x.coverage:>6.1f}% {hac}{100 * x.detected:>5.0f}% "
             f"{x.failed:>6d}"
         )
     out.append("")
-    out.append("  (alpha and phase in rad, spin in rev/s, offsets in m, times in s)")
+    out.append(
+        "  (alpha and phase in rad, spin in rev/s, offsets in in as --offset and --noise, "
+        "times in s)"
+    )
     return "\n".join(out)
 
 
