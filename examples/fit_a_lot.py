@@ -4,7 +4,8 @@ Run: ``python examples/fit_a_lot.py [FIGURE.png]`` (after ``pip install .``). It
 simulates 24 test-stand logs (each motor with its own malalignment, thrust phase, spin
 and a thrust within +-5% of nominal, a 1.5% load cell), fits them on 2 worker processes
 with :func:`malinv.fit_many`, prints the lot's statistics and draws each motor's alpha
-with its 95% interval against the truth (default ``lot_alpha.png``).
+with its 95% interval against the truth: to ``FIGURE.png`` when given, else to
+``examples/output/lot_alpha.png`` beside this script (never the caller's folder).
 """
 
 from __future__ import annotations
@@ -33,7 +34,10 @@ def simulate_lot(folder: Path, n: int, seed: int = 7) -> tuple[list[Path], np.nd
     return paths, np.array(truth)
 
 
-def main(figure: str = "lot_alpha.png") -> None:
+OUTPUT = Path(__file__).resolve().parent / "output"
+
+
+def main(figure: str | None = None) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -68,6 +72,9 @@ def main(figure: str = "lot_alpha.png") -> None:
     ax_error.set_title("Each motor's error and its interval")
     ax_error.grid(True, alpha=0.3)
     ax_error.legend()
+    if figure is None:
+        OUTPUT.mkdir(exist_ok=True)
+        figure = str(OUTPUT / "lot_alpha.png")
     fig.savefig(figure, dpi=110)
     print(f"figure: {figure}")
 

@@ -152,13 +152,17 @@ def test_existing_file_is_replaced(tmp_path, catalogue):
 
 
 def test_cli_writes_all_23(tmp_path, capsys, catalogue, monkeypatch):
-    """All 23, in order, each the figure of its number (its title). The drawing is
-    checked above; here each figure is saved as its title's text, not rendered."""
+    """All 23, in order, each the figure of its number (its title), with every label
+    inside the figure (Fig. 19's y label was cut). The drawing is checked above; here
+    each figure is saved as its title's text, not rendered."""
     from matplotlib.figure import Figure
 
     def title_only(fig, path, **kwargs):
         title = fig.get_suptitle() or fig.axes[0].get_title()
-        Path(path).write_text(title, encoding="utf-8")
+        inked = fig.get_tightbbox(fig.canvas.get_renderer())  # inches
+        width, height = fig.get_size_inches()
+        inside = 0 <= inked.x0 and 0 <= inked.y0 and inked.x1 <= width and inked.y1 <= height
+        Path(path).write_text(title if inside else f"cut: {inked}", encoding="utf-8")
 
     monkeypatch.setattr(Figure, "savefig", title_only)
     assert main(["curves", "--out", str(tmp_path)]) == 0

@@ -73,9 +73,13 @@ def test_fit_a_lot_fits_every_motor_and_draws_the_lot(tmp_path, monkeypatch, cap
     # 24 (estimate - truth) / stderr: their mean within 3/sqrt(24), their sd in the
     # chi-square(23) 99.9% band (0.54-1.5).
     assert abs(z_mean) < 3 / math.sqrt(24) and 0.54 < z_sd < 1.5
-    assert lines[-1] == "figure: lot_alpha.png"
-    (fig,) = saved_figures
-    assert_drawn(tmp_path / "lot_alpha.png", fig, 110)
+    figure = EXAMPLES / "output" / "lot_alpha.png"  # beside the script, not in the caller's
+    assert lines[-2] == f"figure: {figure}" and list(tmp_path.iterdir()) == []
+    assert lines[-1].startswith("against the spec 4mrad: ")
+    assert lines[-1].endswith(f"page: {figure.with_name('lot.html')}")
+    assert figure.with_name("lot.html").read_text().startswith("<!DOCTYPE html>")
+    fig = saved_figures[-1]  # after the lot page's two
+    assert_drawn(figure, fig, 110)
     spread, error = fig.axes
     assert (spread.get_xlabel(), spread.get_ylabel()) == ("alpha [mrad]", "motors")
     assert (error.get_xlabel(), error.get_ylabel()) == ("motor", "alpha error [urad]")

@@ -128,17 +128,21 @@ def _mrad(value: float) -> str:
     return f"{value * 1e3:.4g} mrad"
 
 
-def judge(result, spec: float) -> Acceptance:
-    """The :class:`Acceptance` of a :class:`~malinv.estimation.result.FitResult` (or a
-    filter's) against ``spec`` (rad, > 0)."""
-    limits = alpha_limits(result)
+def short_reason(text: str) -> str:
+    """A reason why a result is not a measurement, without its ``, so the values are
+    not a measurement`` tail."""
+    return text.split(", so the values are not a measurement")[0].rstrip(". ")
+
+
+def decide(spec: float, limits: tuple[float, float] | str, not_measured: str | None) -> Acceptance:
+    """The verdict of ``spec`` (rad) from alpha's one-sided 95% ``limits`` (or why
+    there are none) and, for a result that is not a measurement, why (None: it is)."""
     lower, upper = (None, None) if isinstance(limits, str) else limits
-    if not result.measurement:
-        why = result.not_a_measurement[0] if result.not_a_measurement else "see the warnings"
-        why = why.split(", so the values are not a measurement")[0].rstrip(".")
+    if not_measured is not None:
+        why = short_reason(not_measured) or "see the warnings"
         return Acceptance(spec, "INCONCLUSIVE", f"not a measurement: {why}", lower, upper)
     if isinstance(limits, str):
-        return Acceptance(spec, "INCONCLUSIVE", limits, None, None)
+        return Acceptance(spec, "INCONCLUSIVE", limits)
     if upper < spec:
         text = f"the 95% upper limit on alpha, {_mrad(upper)}, is below the spec, {_mrad(spec)}"
         return Acceptance(spec, "PASS", text, lower, upper)
@@ -150,3 +154,12 @@ def judge(result, spec: float) -> Acceptance:
         f"spec, {_mrad(spec)}: a longer track, a known spin or less noise may decide"
     )
     return Acceptance(spec, "INCONCLUSIVE", text, lower, upper)
+
+
+def judge(result, spec: float) -> Acceptance:
+    """The :class:`Acceptance` of a :class:`~malinv.estimation.result.FitResult` (or a
+    filter's) against ``spec`` (rad, > 0)."""
+    why = None
+    if not result.measurement:
+        why = result.not_a_measurement[0] if result.not_a_measurement else "see the warnings"
+    return decide(spec, alpha_limits(result), why)

@@ -232,6 +232,17 @@ _PATH_AXES = (0.11, 0.23, 0.70, 0.70)
 _COLORBAR_AXES = (0.85, 0.30, 0.025, 0.56)
 
 
+def _inside(fig: Figure, ax, pad_in: float = 0.06) -> None:
+    """Move the axes' left edge right until its tick and axis labels are inside the
+    figure (the widest tick labels, e.g. -0.100, would clip the y label)."""
+    renderer = fig.canvas.get_renderer()
+    overflow = pad_in * fig.dpi - ax.get_tightbbox(renderer).x0
+    if overflow > 0:
+        left, bottom, width, height = ax.get_position(original=True).bounds
+        shift = overflow / fig.bbox.width
+        ax.set_position([left + shift, bottom, width - shift, height])
+
+
 def _new_figure() -> Figure:
     fig = Figure(figsize=_FIGSIZE_IN)
     FigureCanvasAgg(fig)
@@ -257,6 +268,7 @@ def _draw_nutation(figure: CurveFigure, curves: NutationCurves, units: str) -> F
     ax.set_title(figure.title(units))
     ax.grid(True, alpha=0.4)
     ax.legend(loc="upper left", fontsize=9)
+    _inside(fig, ax)
     return fig
 
 
@@ -338,7 +350,19 @@ def _draw_path(figure: CurveFigure, path: NozzlePath, units: str) -> Figure:
         " from +X; viewed from above (Z out of the page)",
         title_fontsize=8,
     )
+    _inside(fig, ax)
     return fig
+
+
+def draw(figure: CurveFigure, units: str = "consistent", shared: list | None = None) -> Figure:
+    """The Figure of one report figure (its data simulated; the nutation curves of
+    Figs. 6-8 kept in ``shared``, a list, to be drawn once for all three)."""
+    if figure.alpha is not None:
+        return _draw_path(figure, nozzle_path(figure, units), units)
+    shared = [] if shared is None else shared
+    if not shared:
+        shared.append(nutation_curves(units))
+    return _draw_nutation(figure, shared[0], units)
 
 
 def make_curves(
@@ -385,15 +409,11 @@ def make_curves(
         raise InputError(
             str(out), None, f"cannot create directory: {exc.strerror or exc}"
         ) from None
-    nutation: NutationCurves | None = None  # Figs. 6-8 share the same five runs
+    nutation: list[NutationCurves] = []  # Figs. 6-8 share the same five runs
     written = []
     for number in numbers:
         figure = catalogue[number]
-        if figure.alpha is None:
-            nutation = nutation_curves(units) if nutation is None else nutation
-            fig = _draw_nutation(figure, nutation, units)
-        else:
-            fig = _draw_path(figure, nozzle_path(figure, units), units)
+        fig = draw(figure, units, nutation)
         target = out / figure.filename
         atomic_write(target, lambda tmp, fig=fig: fig.savefig(tmp, format="png", dpi=DPI))
         fig.clear()
