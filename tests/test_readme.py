@@ -22,3 +22,8 @@ def test_the_readme_snippet_runs_twice(tmp_path, monkeypatch):
         assert "malalignment DETECTED" in out.getvalue() and out.getvalue().endswith("PASS\n")
     rows = (tmp_path / "lot.csv").read_text().splitlines()
     assert len(rows) == 3 and all(",ok," in r for r in rows[1:])
+
+
+def test_no_doc_cites_a_file_outside_the_repository():
+    for path in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
+        assert "REPORT-NOTES" not in path.read_text(encoding="utf-8"), path.name

@@ -478,6 +478,12 @@ def build_parser() -> argparse.ArgumentParser:
     _estimator_args(bt, loss=True)
     bt.add_argument("--inertia-rates", action="store_true", help="include dI/dt terms (eqs. 14-16)")
     _units_arg(bt)
+    lt = _command(sub, "lot", "a lot's self-contained HTML page from a batch's results CSV")
+    lt.add_argument("results", type=_path,
+                    help="the results CSV of malinv batch (- for standard input)")  # fmt: skip
+    lt.add_argument("-o", "--output", type=_path, required=True,
+                    help="the HTML page (- for standard output)")  # fmt: skip
+    lt.add_argument("--spec", type=_spec, help="the limit on alpha (0.5mrad); default the batch's")
     dg = _command(sub, "design", "plan a test: precision, error budget, excursion")
     dg.add_argument("--missile", default="report-typical", help="bundled name or TOML path")
     dg.add_argument("--spin", type=_values(SPIN), default="0",
@@ -729,6 +735,17 @@ def _cmd_batch(args: argparse.Namespace) -> int:
     return 1 if result.failed else 0
 
 
+def _cmd_lot(args: argparse.Namespace) -> int:
+    from .lot import write_lot_report
+
+    lot = write_lot_report(args.results, args.output, args.spec)
+    counts = ", ".join(f"{c} {v}" for v, c in lot.counts.items()) or "no spec"
+    where = "standard output" if args.output == "-" else args.output
+    print(f"{len(lot.motors)} motors, {len(lot.measured)} measured; {counts}; page in {where}",
+          file=_console(args.output))  # fmt: skip
+    return 0
+
+
 def _executor(address: str | None):
     """A Dask client and its executor for ``--scheduler``, or (None, None)."""
     if not address:
@@ -886,6 +903,7 @@ COMMANDS = {
     "fit": _cmd_fit,
     "filter": _cmd_filter,
     "batch": _cmd_batch,
+    "lot": _cmd_lot,
     "design": _cmd_design,
     "study": _cmd_study,
     "validate": _cmd_validate,
