@@ -168,7 +168,7 @@ def test_workers_are_capped_by_the_tracks_and_the_cores(folders, monkeypatch):
         ({"fixed": {"spin": "5"}}, "fixed spin: expected a number, got '5'"),
         ({"fixed": [("spin", 5)]}, "fixed: expected a dict of values"),
         ({"spin_range": (1,)}, "spin_range: expected (low, high) in rev/s, got (1,)"),
-        ({"progress": 3}, "progress: expected None, True, False or a callable"),
+        ({"progress": 3}, "progress: expected None, True, False, a label or a callable"),
         ({"output": 3}, "output: expected a path, got int"),
     ],
 )

@@ -589,7 +589,9 @@ def _progress_bar(total: int, progress) -> Callable[[dict[str, str]], None] | No
         return call
     from tqdm import tqdm
 
-    bar = tqdm(total=total, file=sys.stderr, unit="track", dynamic_ncols=True, leave=True)
+    label = progress if isinstance(progress, str) else "malinv batch"
+    bar = tqdm(total=total, desc=label, file=sys.stderr, unit="track", dynamic_ncols=True,
+               leave=True)  # fmt: skip
 
     def tick(row: dict[str, str]) -> None:
         bar.update(1)
@@ -726,7 +728,8 @@ def fit_many(
         Anything with ``submit`` (a ``concurrent.futures`` executor, or a Dask
         ``Client.get_executor()``); overrides ``workers``.
     progress
-        None (quiet), True (a tqdm bar on stderr), or a callable ``(row, done, total)``.
+        None (quiet), True (a tqdm bar on stderr), a label (such a bar, so labelled), or
+        a callable ``(row, done, total)``.
     output
         A CSV to append each finished row to (see the module docstring); ``-``
         writes the CSV to standard output when the batch is done (no resume).
@@ -760,8 +763,10 @@ def fit_many(
     tracks_per_task = _count("tracks_per_task", tracks_per_task)
     if executor is not None and not callable(getattr(executor, "submit", None)):
         raise InputError("fit_many", "executor", f"has no submit method: {executor!r}")
-    if not (progress is None or isinstance(progress, bool) or callable(progress)):
-        raise InputError("fit_many", "progress", "expected None, True, False or a callable")
+    if not (progress is None or isinstance(progress, bool | str) or callable(progress)):
+        raise InputError(
+            "fit_many", "progress", "expected None, True, False, a label or a callable"
+        )
     if output is not None and not isinstance(output, str | Path):
         raise InputError("fit_many", "output", f"expected a path, got {type(output).__name__}")
     if missile is not None:

@@ -204,7 +204,8 @@ def study(
     perturb
         Budget terms (name to size, in the term's unit) applied to the truth only.
     workers, executor, progress
-        As for :func:`malinv.fit_many`.
+        As for :func:`malinv.fit_many`; ``progress=True`` draws one bar per design point
+        and estimator, labelled with them.
     units
         The model's arithmetic, for the truth and the fit.
     ignition_time, offset_in
@@ -268,8 +269,9 @@ def study(
                                        units, noise_rho)  # fmt: skip
         q = t_quantile(2 * len(setting.times()) - len(names))
         for kind in kinds:
+            label = f"malinv study: {spin:g} rev/s, {kind}" if progress is True else progress
             batch = fit_many(tracks, missile=m, free=free, estimator=kind, workers=workers,
-                             executor=executor, progress=progress, units=units)  # fmt: skip
+                             executor=executor, progress=label, units=units)  # fmt: skip
             rows = batch.to_records()
             ok = [r for r in rows if r["status"] == "ok"]
             table = []

@@ -23,6 +23,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 
+from .._progress import bar
 from ..dynamics.simulation import UNIT_SYSTEMS, simulate
 from ..errors import InputError
 from ..io.fileio import atomic_write
@@ -366,7 +367,10 @@ def draw(figure: CurveFigure, units: str = "consistent", shared: list | None = N
 
 
 def make_curves(
-    out_dir: Path, units: str = "consistent", figures: Sequence[int] | None = None
+    out_dir: Path,
+    units: str = "consistent",
+    figures: Sequence[int] | None = None,
+    progress: bool | None = None,
 ) -> list[Path]:
     """Write the report's Figures 6-28 as PNG files.
 
@@ -380,6 +384,9 @@ def make_curves(
     figures
         Report figure numbers to draw (6-28); default all 23. Duplicates are drawn
         once, in ascending order.
+    progress
+        A bar of the figures drawn on standard error: True, False, or None (default:
+        when standard error is a terminal).
 
     Returns
     -------
@@ -411,11 +418,13 @@ def make_curves(
         ) from None
     nutation: list[NutationCurves] = []  # Figs. 6-8 share the same five runs
     written = []
-    for number in numbers:
-        figure = catalogue[number]
-        fig = draw(figure, units, nutation)
-        target = out / figure.filename
-        atomic_write(target, lambda tmp, fig=fig: fig.savefig(tmp, format="png", dpi=DPI))
-        fig.clear()
-        written.append(target)
+    with bar(len(numbers), "malinv curves", "figure", progress) as progress_bar:
+        for number in numbers:
+            figure = catalogue[number]
+            fig = draw(figure, units, nutation)
+            target = out / figure.filename
+            atomic_write(target, lambda tmp, fig=fig: fig.savefig(tmp, format="png", dpi=DPI))
+            fig.clear()
+            written.append(target)
+            progress_bar.update(1)
     return written
