@@ -5,7 +5,9 @@ simulates 24 test-stand logs (each motor with its own malalignment, thrust phase
 and a thrust within +-5% of nominal, a 1.5% load cell), fits them on 2 worker processes
 with :func:`malinv.fit_many`, prints the lot's statistics and draws each motor's alpha
 with its 95% interval against the truth: to ``FIGURE.png`` when given, else to
-``examples/output/lot_alpha.png`` beside this script (never the caller's folder).
+``examples/output/lot_alpha.png`` beside this script (never the caller's folder). Each
+motor is judged against a 4 mrad spec, and the lot's page (``malinv lot``) is written
+beside the figure, ``lot.html``.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import numpy as np
 
 import malinv
 from malinv.io.track import write_log
+from malinv.lot import write_lot_report
 
 
 def simulate_lot(folder: Path, n: int, seed: int = 7) -> tuple[list[Path], np.ndarray]:
@@ -35,15 +38,23 @@ def simulate_lot(folder: Path, n: int, seed: int = 7) -> tuple[list[Path], np.nd
 
 
 OUTPUT = Path(__file__).resolve().parent / "output"
+SPEC = "4mrad"
 
 
 def main(figure: str | None = None) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
+    if figure is None:
+        OUTPUT.mkdir(exist_ok=True)
+        figure = str(OUTPUT / "lot_alpha.png")
+    page = Path(figure).with_name("lot.html")
     with tempfile.TemporaryDirectory() as tmp:
         paths, truth = simulate_lot(Path(tmp), 24)
-        result = malinv.fit_many(paths, workers=2)
+        result = malinv.fit_many(paths, workers=2, spec=SPEC)
+        results = Path(tmp) / "results.csv"
+        result.to_csv(results)
+        lot = write_lot_report(results, page)
     records = result.to_records()
     alpha = np.array([r["alpha"] for r in records])
     se = np.array([r["alpha_stderr"] for r in records])
@@ -72,11 +83,13 @@ def main(figure: str | None = None) -> None:
     ax_error.set_title("Each motor's error and its interval")
     ax_error.grid(True, alpha=0.3)
     ax_error.legend()
-    if figure is None:
-        OUTPUT.mkdir(exist_ok=True)
-        figure = str(OUTPUT / "lot_alpha.png")
     fig.savefig(figure, dpi=110)
     print(f"figure: {figure}")
+    counts = ", ".join(f"{c} {v}" for v, c in lot.counts.items())
+    print(
+        f"against the spec {SPEC}: {counts}; lot tolerance bound (95%/95%) "
+        f"{lot.tolerance_upper * 1e3:.3f} mrad; page: {page}"
+    )
 
 
 if __name__ == "__main__":

@@ -178,3 +178,19 @@ def test_batch_rows_carry_the_verdict_the_limits_and_the_length_unit(detected, t
     assert plain.rows[0]["key"] != ok["key"]  # a spec is part of the key
     with pytest.raises(malinv.InputError, match="fit_many: spec: a spec on alpha must be pos"):
         batch.fit_many(tracks[:1], spec=-1.0)
+
+
+@pytest.mark.slow  # 200 fits
+def test_at_the_spec_a_motor_is_passed_or_failed_one_time_in_twenty():
+    alpha, runs = 1e-3, 200
+    run = malinv.simulate("report-typical", alpha, 0.7, 5.0)
+    verdicts = [
+        malinv.fit(run.to_track(0.02, seed=1000 + k), fixed={"spin": 5.0})
+        .with_spec(alpha)
+        .acceptance.verdict
+        for k in range(runs)
+    ]
+    passed, failed = verdicts.count("PASS"), verdicts.count("FAIL")
+    # Each one-sided limit misses 5% of the time: Binomial(200, 0.05), mean 10, sd 3.1;
+    # [2, 21] holds 99.8% of it.
+    assert 2 <= passed <= 21 and 2 <= failed <= 21, (passed, failed)
