@@ -16,8 +16,9 @@ Commands and code run in a scratch folder holding a copy of ``data/``, so relati
 paths like ``data/track_5rps.csv`` work and nothing is written into the repository,
 one after another in the order of the doc (a later block can read an earlier one's
 file). The one exception is ``{figures}`` in a command, which stands for
-``docs/figures`` when generating (the doc shows ``docs/figures``) and for a scratch
-folder when checking: that is how the figures in the docs are drawn. Help texts are
+``docs/figures`` when generating (the doc shows ``docs/figures``, in the command and in
+what it prints) and for a scratch folder when checking: that is how the figures in the
+docs are drawn. Help texts are
 rendered at 100 columns. Wall times (``"seconds": ...`` in JSON) are shown as ``…``:
 they are the only thing that differs between runs.
 """
@@ -66,7 +67,8 @@ def _run_cli(args: str) -> str:
         except SystemExit as exc:  # --help, --version
             code = exc.code or 0
     shown = args.replace("{figures}", "docs/figures")
-    text = f"$ malinv {shown}\n{out.getvalue()}{err.getvalue()}"
+    printed = (out.getvalue() + err.getvalue()).replace(str(target), "docs/figures")
+    text = f"$ malinv {shown}\n{printed}"
     if code:
         text += f"[exit {code}]\n"
     return _normalise(text)
