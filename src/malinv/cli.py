@@ -285,6 +285,16 @@ def _path(text: str) -> str:
     return text
 
 
+def _spec(text: str) -> float:
+    """An option type: a spec on alpha, a value with an angle unit (0.5mrad), in rad."""
+    from .estimation.acceptance import parse_spec
+
+    try:
+        return parse_spec(text)
+    except InputError as exc:
+        raise argparse.ArgumentTypeError(exc.problem) from None
+
+
 def parse_names(text: str, flag: str) -> list[str]:
     """Parse ``NAME,...`` (``--free``); ``offset`` stands for both offsets."""
     from .parameters import expand_names
@@ -382,6 +392,12 @@ def _estimator_args(p: argparse.ArgumentParser, loss: bool) -> None:
         help='the file\'s names for the channels: t=Time,x="Point 1 X [mm]",y=... (repeatable)',
     )
     p.add_argument("--profile", help="a lab profile (TOML) whose [columns] names the channels")
+    p.add_argument(
+        "--spec",
+        type=_spec,
+        help="the limit on alpha, with its unit (0.5mrad, 500urad): a PASS, FAIL or "
+        "INCONCLUSIVE verdict (docs/acceptance.md)",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -465,6 +481,12 @@ def build_parser() -> argparse.ArgumentParser:
     _estimator_args(bt, loss=True)
     bt.add_argument("--inertia-rates", action="store_true", help="include dI/dt terms (eqs. 14-16)")
     _units_arg(bt)
+    lt = _command(sub, "lot", "a lot's self-contained HTML page from a batch's results CSV")
+    lt.add_argument("results", type=_path,
+                    help="the results CSV of malinv batch (- for standard input)")  # fmt: skip
+    lt.add_argument("-o", "--output", type=_path, required=True,
+                    help="the HTML page (- for standard output)")  # fmt: skip
+    lt.add_argument("--spec", type=_spec, help="the limit on alpha (0.5mrad); default the batch's")
     dg = _command(sub, "design", "plan a test: precision, error budget, excursion")
     dg.add_argument("--missile", default="report-typical", help="bundled name or TOML path")
     dg.add_argument("--spin", type=_values(SPIN), default="0",
@@ -613,7 +635,7 @@ def _cmd_fit(args: argparse.Namespace) -> int:
         units=args.units,
         inertia_rate_terms=args.inertia_rates,
         **_estimator_arguments(args),
-    )
+    ).with_spec(args.spec)
     text = dumps(result.to_dict())
     _write_outputs(args, inputs, text, figure=lambda: fit_figure(result))
     print(text if args.json else result.report(), file=_console(args.output, args.plot))
@@ -686,6 +708,7 @@ def _cmd_filter(args: argparse.Namespace) -> int:
     inputs = [p for p in (args.log, args.missile) if p]
     _check_outputs(args, inputs)
     result = _follow(args, kwargs) if args.follow else run_filter(args.log, **kwargs)
+    result = result.with_spec(args.spec)
     text = dumps(result.to_dict())
     _write_outputs(args, inputs, text, figure=lambda: filter_figure(result),
                    history=lambda: format_history(result))  # fmt: skip
@@ -709,7 +732,7 @@ def _cmd_batch(args: argparse.Namespace) -> int:
             tracks, loss=args.loss, estimator=args.estimator, units=args.units,
             inertia_rate_terms=args.inertia_rates, workers=args.jobs, executor=executor,
             progress=True if sys.stderr.isatty() else None, output=args.output,
-            resume=args.resume, **kwargs,
+            resume=args.resume, spec=args.spec, **kwargs,
         )  # fmt: skip
     finally:
         if client is not None:
@@ -719,6 +742,17 @@ def _cmd_batch(args: argparse.Namespace) -> int:
     for line in batch_failures(result):
         print(f"malinv: failed: {line}", file=sys.stderr)
     return 1 if result.failed else 0
+
+
+def _cmd_lot(args: argparse.Namespace) -> int:
+    from .lot import write_lot_report
+
+    lot = write_lot_report(args.results, args.output, args.spec)
+    counts = ", ".join(f"{c} {v}" for v, c in lot.counts.items()) or "no spec"
+    where = "standard output" if args.output == "-" else args.output
+    print(f"{len(lot.motors)} motors, {len(lot.measured)} measured; {counts}; page in {where}",
+          file=_console(args.output))  # fmt: skip
+    return 0
 
 
 def _executor(address: str | None):
@@ -880,6 +914,7 @@ COMMANDS = {
     "fit": _cmd_fit,
     "filter": _cmd_filter,
     "batch": _cmd_batch,
+    "lot": _cmd_lot,
     "design": _cmd_design,
     "study": _cmd_study,
     "validate": _cmd_validate,

@@ -47,6 +47,7 @@ from ..parameters import (
     check_value,
     expand_names,
     is_length,
+    unit_of,
 )
 from ..units import INCH_M
 from .design import Setting, check_sizes, true_track
@@ -140,7 +141,10 @@ class StudyResult:
         return {
             "missile": self.missile,
             "settings": self.settings,
-            "lines": [dict(vars(x), ratio=x.ratio, honesty=x.honesty) for x in self.lines],
+            "lines": [
+                dict(vars(x), ratio=x.ratio, honesty=x.honesty, unit=unit_of(x.parameter, "m"))
+                for x in self.lines
+            ],
         }
 
     def report(self) -> str:
@@ -215,7 +219,8 @@ def study(
     perturb
         Budget terms (name to size, in the term's unit) applied to the truth only.
     workers, executor, progress
-        As for :func:`malinv.fit_many`.
+        As for :func:`malinv.fit_many`; ``progress=True`` draws one bar per design point
+        and estimator, labelled with them.
     units
         The model's arithmetic, for the truth and the fit.
     ignition_time, offset_in
@@ -320,8 +325,9 @@ def study(
                                        units, noise_rho)  # fmt: skip
         q = t_quantile(2 * len(setting.times()) - len(names))
         for kind in kinds:
+            label = f"malinv study: {spin:g} rev/s, {kind}" if progress is True else progress
             batch = fit_many(tracks, missile=m, free=free, fixed=held, estimator=kind,
-                             workers=workers, executor=executor, progress=progress,
+                             workers=workers, executor=executor, progress=label,
                              units=units)  # fmt: skip
             rows = batch.to_records()
             ok = [r for r in rows if r["status"] == "ok"]

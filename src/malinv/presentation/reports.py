@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 
 from ..parameters import PARAMETERS, is_length
-from ..units import INCH_M
+from ..units import INCH_M, LBF_N
 
 # Text display units: alpha in mrad reads better; the JSON stays in rad.
 _DISPLAY = {"alpha": (1e3, "mrad"), "tilt_x": (1e3, "mrad"), "tilt_y": (1e3, "mrad")}
@@ -72,6 +72,17 @@ def _work(r) -> str:
     )
 
 
+# A load cell's units as a log names them (lower case), shown and in N.
+_FORCE_UNITS = {"lbf": ("lbf", LBF_N), "lb": ("lb", LBF_N), "n": ("N", 1.0), "kn": ("kN", 1e3)}
+
+
+def force_in_log_unit(th: dict, newtons: float) -> str:
+    """A force of a measured thrust's record (``thrust`` of a result), in the log's
+    own thrust unit (N when the record names none): ``"1.23 lbf"``."""
+    unit, factor = _FORCE_UNITS.get(str(th.get("unit", "n")).lower(), ("N", 1.0))
+    return f"{newtons / factor:.3g} {unit}"
+
+
 def _thrust_lines(r) -> list[str]:
     th = r.thrust
     lines = []
@@ -79,7 +90,7 @@ def _thrust_lines(r) -> list[str]:
         lines.append(
             f"  thrust: the load cell's (the missile's curve x {th['level']:.4f}, time x "
             f"{th['stretch']:.4f}, onset {th['onset_s']:.4f} s; load-cell noise "
-            f"{th['load_cell_sigma_n']:.3g} N in the stderr)"
+            f"{force_in_log_unit(th, th['load_cell_sigma_n'])} in the stderr)"
         )
     if r.metadata:
         lines.append("  log: " + ", ".join(f"{k} {v}" for k, v in r.metadata.items()))
@@ -172,12 +183,17 @@ def _join(lines: list[str]) -> str:
 
 
 def _header(r) -> list[str]:
-    """The estimator, the track and the verdict."""
-    return [
+    """The estimator, the track, the verdict and, against a spec, the acceptance."""
+    lines = [
         f"malinv {'filter' if r.estimator == 'ukf' else 'fit'} of {r.source or 'a track'}: "
         f"missile {r.missile}, {r.units} units, {r.loss} loss",
         f"  {verdict(r)}",
     ]
+    a = r.acceptance
+    if a is not None:
+        lines.append(f"  acceptance: {a.verdict} against the spec alpha < {a.spec * 1e3:.4g} mrad "
+                     f"({a.reason})")  # fmt: skip
+    return lines
 
 
 def _body(r, correlation_threshold: float) -> list[str]:
@@ -357,7 +373,8 @@ def study_report(result) -> str:
     """Text table of a :class:`~malinv.planning.study.StudyResult`: per design point,
     estimator and parameter, the bias, the scatter against the bound, the reported
     standard error over the scatter, the coverage (Newey-West too when the noise is
-    correlated), the detection rate and the failures."""
+    correlated), the detection rate and the failures; in the units of the study's
+    options (lengths in inches, as its offset and noise; the lines hold SI)."""
     s = result.settings
     perturb = ", ".join(f"{k} {v:g}" for k, v in s["perturb"].items()) or "none"
     rho = s.get("noise_rho", 0.0)
@@ -385,8 +402,8 @@ def study_report(result) -> str:
             f"{x.failed:>6d}"
         )
     out.append("")
-    out.append("  (alpha, phase and tilts in rad, spin in rev/s, offsets and CG offsets in in, "
-               "times in s)")  # fmt: skip
+    out.append("  (alpha, phase and tilts in rad, spin in rev/s, offsets and CG offsets in in as "
+               "--offset and --noise, times in s)")  # fmt: skip
     return "\n".join(out)
 
 
