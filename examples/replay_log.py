@@ -28,7 +28,8 @@ def main() -> None:
         k = min(k, len(h.t) - 1)
         a, sd, spin = h.values["alpha"][k], h.sd["alpha"][k], h.values["spin"][k]
         print(f"{h.t[k]:6.3f} {a * 1e3:13.4f} {sd * 1e3:11.4f} {spin:13.4f}")
-    fit = malinv.fit(DATA / name)
+    # the filter holds the unbalance at the missile file's values: the fit alike
+    fit = malinv.fit(DATA / name, fixed={"unbalance": 0})
     print()
     print(f"{'':8} {'truth':>10} {'filter':>10} {'fit':>10}  [mrad]")
     print(

@@ -11,6 +11,9 @@ from malinv.dynamics.missile import Table
 from malinv.dynamics.simulation import default_times
 from malinv.planning.bounds import cramer_rao
 
+# The default fit estimates the unbalance; these checks are of the balanced fit.
+BALANCED = {"unbalance": 0}
+
 INCH = 0.0254
 
 
@@ -105,7 +108,8 @@ def test_a_malalignment_of_five_bounds_is_usually_detected(spin):
     t = default_times()
     crb = cramer_rao(t, {"alpha": 1e-4, "phase": 0.4, "spin": spin}, 0.02 * INCH)["alpha"]
     hits = sum(
-        fit(noisy_track(5 * crb, 0.4, spin, seed=9500 + k)).detection.detected for k in range(10)
+        fit(noisy_track(5 * crb, 0.4, spin, seed=9500 + k), fixed=BALANCED).detection.detected
+        for k in range(10)
     )
     assert hits >= _binomial(10, 0.95)[0] == 6, (spin, crb, hits)
 

@@ -5,6 +5,8 @@ Counted in starts and passes, not timed (the times are in ``benchmarks/``)."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from scipy.signal import lfilter
@@ -14,6 +16,9 @@ from malinv import filter as run_filter
 from malinv.dynamics.simulation import default_times
 from malinv.estimation import filtering, goodness, lsq, search
 from malinv.estimation.pipeline import prepare
+
+# The default fit estimates the unbalance; these checks are of the balanced fit.
+BALANCED = {"unbalance": 0}
 
 INCH = 0.0254
 N = 1201
@@ -100,7 +105,8 @@ def test_a_track_with_ar1_camera_noise_is_fitted_from_the_first_stage(ar1_tracks
 @pytest.mark.slow
 def test_the_first_stage_on_ar1_noise_finds_the_exhaustive_searchs_optimum(ar1_tracks):
     for _, track in ar1_tracks:
-        fast, full = fit(track), fit(track, options=FitOptions(exhaustive=True))
+        fast = fit(track, fixed=BALANCED)
+        full = fit(track, fixed=BALANCED, options=FitOptions(exhaustive=True))
         for name in ("alpha", "phase", "spin"):
             stderr = full.parameters[name].stderr
             assert abs(fast.value(name) - full.value(name)) < 1e-4 * stderr
@@ -128,7 +134,13 @@ def test_correlated_noise_is_not_taken_for_a_wrong_basin():
 
 def _low_spin_filters_accept_their_first_start(spin: float, seeds: range) -> None:
     for seed in seeds:
-        run = simulate("report-typical", 2e-3, 0.7 + seed, spin, t=default_times(0.9, 1000.0))
+        run = simulate(
+            "report-typical",
+            2e-3,
+            math.remainder(0.7 + seed, 2 * math.pi),
+            spin,
+            t=default_times(0.9, 1000.0),
+        )
         result = run_filter(run.to_track(0.02, seed))
         # one first pass, then the second passes (at most NOISE_ITERATIONS)
         assert result.n_starts <= 1 + filtering.NOISE_ITERATIONS

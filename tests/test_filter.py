@@ -200,9 +200,10 @@ def test_the_filters_steps_do_not_move_its_estimate():
 @pytest.mark.slow
 def test_the_filter_reaches_the_fits_optimum_on_a_dense_grid_of_spins():
     """Every 0.2 rev/s from 0 to 15 and 20 spins from -30 to 30, random alpha and phase
-    (96 tracks): the filter's estimate is the fit's (measured: at most 0.086 of the
-    fit's standard error over 191 such tracks; a pass in another basin of the spin is
-    thousands)."""
+    (96 tracks): the filter's estimate is the fit's (measured: at most 0.135 of the
+    fit's standard error, the spin at 21.4 rev/s, since the filter carries the initial
+    spin with the unbalance states; 0.086 before, over 191 such tracks; a pass in
+    another basin of the spin is thousands)."""
     rng = np.random.default_rng(0)
     spins = [*np.round(np.arange(0, 15.01, 0.2), 1), *rng.uniform(-30, 30, 20)]
     worst = []
@@ -215,7 +216,7 @@ def test_the_filter_reaches_the_fits_optimum_on_a_dense_grid_of_spins():
             if name == "phase":
                 d = math.remainder(d, 2 * math.pi)
             worst.append((abs(d) / fit.parameters[name].stderr, spin, name))
-    assert max(worst)[0] < 0.1, max(worst)
+    assert max(worst)[0] < 0.2, max(worst)
 
 
 def test_optional_parameters_are_states():

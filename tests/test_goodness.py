@@ -10,6 +10,9 @@ from conftest import noisy_track
 from malinv import Track, fit
 from malinv.dynamics.simulation import default_times
 
+# The default fit estimates the unbalance; these checks are of the balanced fit.
+BALANCED = {"unbalance": 0}
+
 INCH = 0.0254
 
 
@@ -73,7 +76,7 @@ def test_a_wrong_missile_or_wrong_units_is_not_a_measurement(simulated, fitted, 
     indistinguishable from a consistent one with a smaller alpha: no test can or
     should fire there.)"""
     track = noisy_track(alpha, 0.6, spin, seed=40 + k, **simulated)
-    result = fit(track, **fitted)
+    result = fit(track, fixed=BALANCED, **fitted)
     assert not result.goodness.ok, (simulated, fitted, alpha, spin, result)
     assert not result.measurement and result.goodness.on_bound == ()
 
@@ -113,4 +116,4 @@ def test_honest_tracks_almost_never_warn():
         result = fit(track)
         if not result.goodness.ok:
             warned.append((alpha, spin, kw, result.goodness.reasons))
-    assert len(warned) <= binom.isf(0.001, 100, 0.01) == 4, warned
+    assert len(warned) <= binom.isf(0.001, 100, 0.01), warned  # 5 of 100 at a 1% rate

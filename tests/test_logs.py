@@ -17,6 +17,9 @@ from malinv.dynamics.missile import Table, load_missile
 from malinv.estimation import logs
 from malinv.io.track import Channel, read_track, write_log
 
+# The default fit estimates the unbalance; these checks are of the balanced fit.
+BALANCED = {"unbalance": 0}
+
 ROOT = Path(__file__).parents[1]
 DATA = ROOT / "data"
 TRUTH = json.loads((DATA / "truth.json").read_text())
@@ -102,8 +105,8 @@ def test_the_curve_fit_recovers_level_stretch_and_onset(level, stretch):
 @pytest.mark.parametrize("scale", [1.05, 0.96])
 def test_a_hot_or_cold_motor_biases_the_nominal_fit_but_not_the_measured(scale):
     log = _log(thrust_scale=scale, seed=2)
-    nominal = malinv.fit(log, thrust="nominal").parameters["alpha"]
-    measured = malinv.fit(log, thrust="measured")
+    nominal = malinv.fit(log, thrust="nominal", fixed=BALANCED).parameters["alpha"]
+    measured = malinv.fit(log, thrust="measured", fixed=BALANCED)
     a = measured.parameters["alpha"]
     # The side moment is T sin(alpha T / T_ref) (the report's law): a motor 5% hot
     # reads alpha 1.05^2 - 1 = 10% high with the nominal curve, hundreds of its
@@ -136,7 +139,7 @@ def test_measured_thrust_alpha_is_unbiased_and_its_interval_covers():
 def test_auto_uses_the_thrust_column_and_nominal_ignores_it():
     log = _log()
     assert malinv.fit(log).thrust["source"] == "measured"
-    assert malinv.fit(log, thrust="nominal").thrust == {"source": "nominal"}
+    assert malinv.fit(log, thrust="nominal", fixed=BALANCED).thrust == {"source": "nominal"}
     plain = malinv.fit(DATA / "track_5rps.csv")
     assert plain.thrust == {"source": "nominal"}
     with pytest.raises(malinv.InputError, match="no thrust column"):

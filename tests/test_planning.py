@@ -18,6 +18,9 @@ from malinv.planning.design import BUDGET, Setting, design
 from malinv.planning.study import study
 from malinv.units import INCH_M
 
+# The default fit estimates the unbalance; these checks are of the balanced fit.
+BALANCED = {"unbalance": 0}
+
 MISSILES = Path(__file__).parents[1] / "src" / "malinv" / "missiles"
 DATA = Path(__file__).parents[1] / "data"
 
@@ -127,7 +130,7 @@ def test_the_budget_is_where_a_full_fit_lands():
     plan = design(m, spins=[5.3], alphas=[3e-3], phase=0.7, sizes=alone)
     true_missile, _, _ = perturbed(m, "transverse_inertia", 0.01)
     run = malinv.simulate(true_missile, 3e-3, 0.7, 5.3)
-    full = malinv.fit(run.to_track(), missile=m)
+    full = malinv.fit(run.to_track(), missile=m, fixed=BALANCED)
     bias = _bias(plan, 5.3, "transverse_inertia")
     assert full.value("alpha") - 3e-3 == pytest.approx(bias["alpha"], rel=1e-4, abs=1e-12)
     assert full.value("spin") - 5.3 == pytest.approx(bias["spin"], rel=1e-4, abs=1e-10)
@@ -347,7 +350,8 @@ def test_a_narrow_spin_range_finds_the_full_searchs_fit():
     m = malinv.load_missile("report-typical")
     run = malinv.simulate(perturbed(m, "thrust_timing", 0.002)[0], 1e-3, 0.0, 7.5)
     track = run.to_track(0.02, 0)
-    full, narrow = malinv.fit(track, missile=m), malinv.fit(track, missile=m, spin_range=(6.5, 8.5))
+    full = malinv.fit(track, missile=m, fixed=BALANCED)
+    narrow = malinv.fit(track, missile=m, spin_range=(6.5, 8.5), fixed=BALANCED)
     for name in ("alpha", "phase", "spin"):
         assert narrow.value(name) == pytest.approx(full.value(name), rel=1e-8)
     assert full.measurement is narrow.measurement is False

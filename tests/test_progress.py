@@ -62,8 +62,8 @@ def test_design_shows_its_steps_when_asked(progress, monkeypatch):
     err = _stderr(monkeypatch, True)
     result = design(spins=[5.0, 10.0], alphas=[1e-3], sizes=NO_BUDGET, progress=progress)
     assert len(result.precision) == 2
-    if progress:  # per spin one step, and one per budget term (13 a spin)
-        assert "design" in err.getvalue() and "/28 " in err.getvalue()
+    if progress:  # per spin one step, and one per budget term (14 a spin)
+        assert "design" in err.getvalue() and "/30 " in err.getvalue()
     else:
         assert err.getvalue() == ""
 

@@ -122,7 +122,7 @@ def test_waveform_timing_gives_the_times_and_a_faster_load_cell_keeps_its_own(tm
     assert float(log.metadata["ignition_time"]) == pytest.approx(2**-4, abs=1e-15)
     # t from the waveform is k * 1e-3 within an ulp of the CSV's "%.9f": the answers
     # agree to 1e-14 (measured); the CSV itself keeps ten digits.
-    a = malinv.fit(path, thrust="nominal", fixed={"ignition_time": 0.0}).parameters
+    a = malinv.fit(path, thrust="nominal", fixed={"ignition_time": 0.0, "unbalance": 0}).parameters
     b = malinv.fit(twin).parameters
     for name in ("alpha", "phase", "spin"):
         assert a[name].value == pytest.approx(b[name].value, rel=1e-12, abs=0), name

@@ -14,6 +14,9 @@ from malinv.dynamics.simulation import default_times
 from malinv.parameters import BALANCED_FREE, DEFAULT_FREE
 from malinv.planning.bounds import cramer_rao
 
+# The default fit estimates the unbalance; these checks are of the balanced fit.
+BALANCED = {"unbalance": 0}
+
 INCH = 0.0254
 
 
@@ -71,7 +74,7 @@ def test_identifiability_follows_detection_everywhere():
     crb = cramer_rao(t, {"alpha": 1e-4, "phase": 0.4, "spin": 6.0}, 0.02 * INCH)["alpha"]
     seen = set()
     for k, factor in enumerate(np.geomspace(0.5, 8.0, 12)):
-        result = fit(noisy_track(factor * crb, 0.4, 6.0, seed=3300 + k))
+        result = fit(noisy_track(factor * crb, 0.4, 6.0, seed=3300 + k), fixed=BALANCED)
         detected = result.detection.detected
         seen.add(detected)
         for name in ("phase", "spin"):
