@@ -123,7 +123,7 @@ def test_waveform_timing_gives_the_times_and_a_faster_load_cell_keeps_its_own(tm
     # t from the waveform is k * 1e-3 within an ulp of the CSV's "%.9f": the answers
     # agree to 1e-14 (measured); the CSV itself keeps ten digits.
     a = malinv.fit(path, thrust="nominal", fixed={"ignition_time": 0.0, "unbalance": 0}).parameters
-    b = malinv.fit(twin).parameters
+    b = malinv.fit(twin, fixed={"unbalance": 0}).parameters
     for name in ("alpha", "phase", "spin"):
         assert a[name].value == pytest.approx(b[name].value, rel=1e-12, abs=0), name
         assert a[name].stderr == pytest.approx(b[name].stderr, rel=1e-12, abs=0), name
