@@ -56,16 +56,17 @@ def unbalanced_track(kind: str, spin: float, start: str, seed: int = 1, alpha: f
 
 
 def cases():
-    """Every kind at every spin once, the start models in turn (each kind and each spin
-    meets all three over the matrix; the fast and open cases keep theirs)."""
+    """Every kind at every spin once, the start models in turn: every spin meets all
+    three start models, and every kind at least two (the fast and open cases keep
+    theirs)."""
     chosen = {(kind, spin): start for kind, spin, start in (*FAST, *OPEN)}
     for k, kind in enumerate((*KINDS, "before")):
         for j, spin in enumerate(SPINS):
-            for start in (chosen.get((kind, spin), STARTS[(k + j) % len(STARTS)]),):
-                marks = () if (kind, spin, start) in FAST else (pytest.mark.slow,)
-                if (kind, spin, start) in OPEN:
-                    marks = (*marks, pytest.mark.xfail(strict=True, reason=OPEN[kind, spin, start]))
-                yield pytest.param(kind, spin, start, marks=marks, id=f"{kind}-{spin:g}-{start}")
+            start = chosen.get((kind, spin), STARTS[(k + j) % len(STARTS)])
+            marks = () if (kind, spin, start) in FAST else (pytest.mark.slow,)
+            if (kind, spin, start) in OPEN:
+                marks = (*marks, pytest.mark.xfail(strict=True, reason=OPEN[kind, spin, start]))
+            yield pytest.param(kind, spin, start, marks=marks, id=f"{kind}-{spin:g}-{start}")
 
 
 @pytest.mark.parametrize(("kind", "spin", "start"), list(cases()))
