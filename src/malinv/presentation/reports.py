@@ -166,15 +166,22 @@ def _unbalance_lines(r) -> list[str]:
         return []
     start = getattr(r, "start", "straight")
     lines = [
-        f"  start of the track: {start} (of the start models, the one that fits best where "
-        "the unbalance is significant)",
+        f"  start of the track: {start} (the start model that fits best)",
         "  unbalance, as a balancing machine states it (angle from x' toward y'):",
         _balancer("static unbalance", u["static"]),
         _balancer("couple unbalance", u["couple"]),
     ]
     eq = u.get("equivalent_static")
     if eq is not None:
-        lines.append(_balancer("equivalent static", eq) + "  (what the data determine)")
+        lines += [
+            _balancer("equivalent static", eq) + "  (what the data determine)",
+            "    static and couple are not separated by these data (canonical correlation "
+            f"{u['canonical_correlation']:.3f}: at a constant spin both act as body-fixed "
+            "torques), so each alone is poorly determined and their combination, the "
+            "equivalent static unbalance, is what the data give; alpha is still determined. A "
+            "known couple unbalance (the missile file's [unbalance]) gives the static one, "
+            "and the other way round.",
+        ]
     return lines
 
 
