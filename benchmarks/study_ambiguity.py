@@ -13,8 +13,15 @@ interval is ``[0, upper limit]``), at 2 to 10 Cramér-Rao bounds and at spins 0 
 rev/s. The table also gives how often the spin was ambiguous and how wide the interval
 is, relative to the true alpha, so that the price of honesty shows.
 
+A case of 40 tracks whose true coverage is exactly 95% shows 37 or fewer covered one
+time in three, so a case fails only when its count is significantly below 95% (one-sided
+binomial p < 0.01); the pooled coverage over all cases, with its Clopper-Pearson 95%
+interval, is the main figure. The Cramér-Rao bound that sets alpha is the balanced
+missile's (alpha, phase, spin free); the default fit also estimates the unbalance, whose
+bound is larger, so the signals are weaker for the fit than their count of bounds says.
+
 The table goes to stdout and into ``docs/detection.md`` between its generated-block
-markers.
+markers; the per-track outcomes to ``benchmarks/results/study_ambiguity.json``.
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ import os
 os.environ.update({k: "1" for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")})
 
 import argparse
+import json
 import platform
 import sys
 import time
@@ -32,17 +40,28 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import beta, binom
 
 from docblock import replace_block
 
 HERE = Path(__file__).parent
 DOC = HERE.parent / "docs" / "detection.md"
+RESULT = HERE / "results" / "study_ambiguity.json"
 SEED = 20261216
 NOISE_IN = 0.02
 INCH_M = 0.0254
 WORKERS = 2
 SPINS = (0.0, 5.0, 10.0, 15.0)
 BOUNDS = (2.0, 4.0, 6.0, 10.0)
+LEVEL = 0.95
+P_FAIL = 0.01
+
+
+def clopper_pearson(k: int, n: int) -> tuple[float, float]:
+    """The exact 95% interval of a binomial proportion ``k`` of ``n``."""
+    lo = float(beta.ppf(0.025, k, n - k + 1)) if k > 0 else 0.0
+    hi = float(beta.ppf(0.975, k + 1, n - k)) if k < n else 1.0
+    return lo, hi
 
 
 def _alpha(spin: float, bounds: float) -> float:
@@ -99,8 +118,9 @@ def main(argv: list[str] | None = None) -> int:
         totals["det"][1] += len(det)
         totals["und"][0] += sum(und)
         totals["und"][1] += len(und)
-        covered = sum(c for _, c, _, _ in got) / len(got)
-        ok = covered >= 0.95
+        k_cov = sum(c for _, c, _, _ in got)
+        p_low = float(binom.cdf(k_cov, len(got), LEVEL))
+        ok = p_low >= P_FAIL
         all_ok &= ok
 
         def frac(v):
@@ -109,10 +129,14 @@ def main(argv: list[str] | None = None) -> int:
         rows.append(
             f"| {spin:g} | {bounds:g} | {len(got)} | {len(det)} | {frac(det)} | {frac(und)} | "
             f"{sum(a for _, _, a, _ in got)} | {np.median([w for *_, w in got]):.3g} | "
-            f"{'PASS' if ok else 'FAIL'} |"
+            f"{'PASS' if ok else 'FAIL'} (p {p_low:.2g}) |"
         )
     det_rate = totals["det"][0] / max(totals["det"][1], 1)
     und_rate = totals["und"][0] / max(totals["und"][1], 1)
+    k_all = totals["det"][0] + totals["und"][0]
+    n_all = totals["det"][1] + totals["und"][1]
+    lo_all, hi_all = clopper_pearson(k_all, n_all)
+    pooled_ok = hi_all >= LEVEL
     import malinv
 
     header = (
@@ -121,11 +145,26 @@ def main(argv: list[str] | None = None) -> int:
         f"{WORKERS} workers, {time.perf_counter() - started:.0f} s\n\n"
         f"coverage of alpha's 95% interval: detected {totals['det'][0]}/{totals['det'][1]} "
         f"({100 * det_rate:.1f}%), not detected {totals['und'][0]}/{totals['und'][1]} "
-        f"({100 * und_rate:.1f}%); requirement >= 95% in every case: "
-        f"{'PASS' if all_ok else 'FAIL'}"
+        f"({100 * und_rate:.1f}%); all {k_all}/{n_all} ({100 * k_all / n_all:.1f}%, "
+        f"95% interval {100 * lo_all:.1f}-{100 * hi_all:.1f}%): "
+        f"{'PASS' if pooled_ok else 'FAIL'} (>= 95% within the interval); no case "
+        f"significantly below 95% (binomial p >= {P_FAIL:g}): {'PASS' if all_ok else 'FAIL'}"
     )
     text = header + "\n\n" + "\n".join(rows)
     print(text)
+    RESULT.write_text(
+        json.dumps(
+            {
+                "cases": [
+                    {"spin": spin, "bounds": bounds, "alpha": alpha, "tracks": results[k]}
+                    for k, (spin, bounds, alpha) in enumerate(cases)
+                ],
+                "fields": ["detected", "covered", "ambiguous", "width_over_alpha"],
+            },
+            indent=1,
+        )
+        + "\n"
+    )
     if not args.no_doc:
         replace_block(DOC, "study_ambiguity", text)
     return 0
