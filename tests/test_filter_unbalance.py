@@ -130,8 +130,7 @@ def no_malalignment():
 
 @pytest.mark.slow
 def test_alpha_zero_with_a_known_unbalance_is_measured_as_zero(no_malalignment):
-    """What holds today: the estimate is a measurement and alpha is within 3 standard
-    errors of 0 (the detection calls it detected: the test below)."""
+    """The estimate is a measurement and alpha is within 3 standard errors of 0."""
     r = no_malalignment
     assert r.measurement
     alpha = r.parameters["alpha"]
@@ -139,11 +138,11 @@ def test_alpha_zero_with_a_known_unbalance_is_measured_as_zero(no_malalignment):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="the detection's null model is the missile hanging still (TrackProblem.null_rss), "
-    "not the unbalance's own motion: it needs the profiled statistic of the fit's branch",
-)
-def test_alpha_zero_with_unbalance_is_not_detected(no_malalignment):
+def test_alpha_zero_with_a_known_unbalance_is_not_detected(no_malalignment):
+    """The detection's null holds the unbalance's own motion (profiled, as with the
+    unbalance free), not the missile hanging still: with that null it was "detected"
+    at p = 0. Measured: p = 0.59, upper limit 5.0 urad."""
     d = no_malalignment.detection
-    assert not d.detected and d.alpha_upper95 is not None
+    assert not d.detected and d.p_value > 0.05, d
+    assert "unbalance profiled" in d.method
+    assert 4e-6 < d.alpha_upper95 < 6e-6

@@ -252,8 +252,9 @@ def finish(prep: Prepared, outcome: Outcome, started: float) -> FitResult:
     values_hat, unc, residual, jac = o.values, o.uncertainty, o.residual, o.jacobian
     problem, s, curve = prep.problem, prep.search, prep.curve
     free_names = list(problem.free)
+    null = _null_search(prep)
     statistic = _likelihood_ratio(problem, residual)
-    if s.profiled:
+    if null.profiled:
         statistic = _wald(free_names, values_hat, unc.covariance)
     thrust_info: dict = {"source": "nominal"}
     if curve is not None:
@@ -283,9 +284,9 @@ def finish(prep: Prepared, outcome: Outcome, started: float) -> FitResult:
     no_alpha_info = "alpha" in unc.no_effect
     rss0, p0 = problem.null_rss()
     sigma0 = math.sqrt(rss0 / max(2 * problem.n - p0, 1))
-    if s.profiled:  # the unbalance moves the track even with no malalignment
+    if null.profiled:  # the unbalance moves the track even with no malalignment
         sigma0 = math.sqrt(float(residual @ residual) / max(2 * problem.n - len(free_names), 1))
-    detection, confidence = _detection(s, statistic, no_alpha_info, sigma0)
+    detection, confidence = _detection(null, statistic, no_alpha_info, sigma0)
     fit_ok = o.goodness
     # An unbalance component the data do not determine (no effect, or only in a
     # combination) on a bound of its search is no sign that the model fails either.
@@ -451,6 +452,25 @@ def _without_outliers(track: Track) -> tuple[Track, tuple[str, ...]]:
         lines=track.lines[keep] if len(track.lines) else track.lines,
     )
     return cleaned, (note,)
+
+
+def _null_search(prep: Prepared) -> Search:
+    """The search whose scans the detection calibrates against: the estimator's own,
+    or, for a known unbalance (fixed at nonzero values, none of it free), one with the
+    unbalance free. With no malalignment a known unbalance still moves the track (at
+    the spin, which stays unknown), so the missile hanging still
+    (:meth:`TrackProblem.null_rss`) is no null for it: the null is the profiled one of
+    an unbalance free, which holds the known values (conservative at most: the known
+    values are one point of it)."""
+    s, p = prep.search, prep.problem
+    if s.profiled or not p.unbalanced:
+        return s
+    n, tr = p.n, prep.track
+    free = [*p.free, *UNBALANCE]  # none of it is free: the unbalance last, as resolved
+    problem = TrackProblem(p.setup, p.t, p.data[:n], p.data[n:], free, p.values, p.control)
+    null = Search(problem, prep.missile, prep.sigma_d, s.spin_range, prep.stated_noise,
+                  tr.length_factor, tr.length_unit)  # fmt: skip
+    return null if null.profiled else s
 
 
 def _likelihood_ratio(problem: TrackProblem, residual: np.ndarray) -> float:
