@@ -52,7 +52,14 @@ from ..errors import ComputationError, IncompleteTrack, InputError
 from ..io.columns import ColumnMap, as_column_map
 from ..io.sources import is_stdin
 from ..io.track import Track, read_track
-from ..parameters import BALANCED_FREE, MAX_CG_OFFSET_M, MAX_TILT_RAD, TWO_PI, is_length
+from ..parameters import (
+    BALANCED_FREE,
+    MAX_CG_OFFSET_M,
+    MAX_TILT_RAD,
+    TWO_PI,
+    canonical,
+    is_length,
+)
 from ..presentation.reports import filter_report
 from . import logs, lsq, ukf
 from .pipeline import Outcome, Prepared, check_control, finish, prepare
@@ -86,7 +93,7 @@ NOISE_ITERATIONS = 3  # second passes at most, until the noise they assume is th
 NOISE_TOLERANCE = 0.02
 MAX_REPEATS = 3  # first passes re-run from their own end while inconsistent
 FIRST_PASS_STRIDE = 2  # the first pass only finds the neighbourhood: every other sample
-TRUST_ITERATIONS = 3  # local-fit steps before a pass's estimate is judged again
+TRUST_ITERATIONS = 6  # local-fit steps before a pass's estimate is judged again
 NOISE_SLACK = 1.1  # the noise from a track's differences is within 10% of its residuals'
 # The filter's integration: up to 0.3 rad of body turn a substep (the fit's 0.15 keeps a
 # track within 1e-9 in; this keeps it within 2e-8 in, a millionth of a 0.02 in camera's
@@ -297,31 +304,44 @@ def _starts(prep: Prepared, count: int, stage: int) -> list[dict[str, float]]:
     return [dict(p.values, **c.values) for c in cands]
 
 
-def _judged(prep: Prepared, values: dict[str, float]) -> tuple[float, bool]:
-    """The model's residual sum of squares at ``values`` (m^2), and whether the fit's
+def _judged(
+    prep: Prepared, values: dict[str, float]
+) -> tuple[float, bool, dict[str, float], float]:
+    """The model's residual sum of squares at ``values`` (m^2); whether the fit's
     search would take it for the global optimum (:meth:`Search.trusted`:
-    it describes the track and leaves no wobble of another basin). A pass in a wrong
-    basin of the spin can keep its innovations in band: its residuals are only a few
-    percent larger, but they hold the true motion's wobble.
+    it describes the track and leaves no wobble of another basin); the values the test
+    was passed at (``values``, or the local fit's from there) and their residual sum of
+    squares. A pass in a wrong basin of the spin can keep its innovations in band: its
+    residuals are only a few percent larger, but they hold the true motion's wobble.
 
     The trust test is the fit's, made at a least-squares optimum: when the pass's own
     estimate fails it, it is judged again after ``TRUST_ITERATIONS`` steps of the local
     fit from there (which stay in the basin). At low spin the first pass ends a few of
     its standard deviations from the optimum, and the missile's wide swing then leaves a
     line in the residuals that failed the test in half the tracks at 0 rev/s (each
-    failure cost the filter six more passes)."""
+    failure cost the filter six more passes); with the unbalance free and 0.4 s of spin
+    before the ignition at 10 rev/s the right first pass needed four steps (with three
+    the filter ran seven more first passes, 6.4 s instead of 0.5 s): six leave a margin,
+    and are taken only by a pass that fails at its own estimate. Where the local fit's
+    estimate passes, it is the one the second pass is centred on: the pass's own may
+    lie more than the second pass's prior (``RECENTRE`` of its standard deviations) from
+    the optimum (on an alpha = 0 track with unbalance the second pass from there ended
+    in a wrong place, not a measurement)."""
     problem, s = prep.problem, prep.search
     x = problem.vector(values)
     r = problem.residual(x)
     rss = float(r @ r)
     if s.trusted(r, s.verdict(r, x)):
-        return rss, True
+        return rss, True, values, rss
     try:
         sol = lsq.solve(problem.residual, problem.residual_and_jacobian, x, s.lower, s.upper,
                         max_iterations=TRUST_ITERATIONS)  # fmt: skip
     except FloatingPointError:
-        return rss, False
-    return rss, s.trusted(sol.residual, s.verdict(sol.residual, sol.x))
+        return rss, False, values, rss
+    if not s.trusted(sol.residual, s.verdict(sol.residual, sol.x)):
+        return rss, False, values, rss
+    at = canonical(problem.full(sol.x), "phase" in problem.free)
+    return rss, True, at, float(sol.residual @ sol.residual)
 
 
 @dataclass(frozen=True)
@@ -534,7 +554,7 @@ def filter(
     # spin range, until a pass is accepted: its innovations in their 95% band for the
     # noise its estimate leaves, and its estimate one the fit's search would trust as the
     # global optimum.
-    tried: list[tuple[float, ukf.Pass, dict[str, float]]] = []
+    tried: list[tuple[float, ukf.Pass, dict[str, float], dict[str, float], float]] = []
     stopped = None
     failure: ComputationError | None = None
     n_passes = n_steps = 0
@@ -548,8 +568,8 @@ def filter(
                 continue
             n_steps += p1.n_steps
             values, _, _ = _estimates(layout, p1.x_end, p1.P_end, fixed_values)
-            rss, trusted = _judged(prep, values)
-            tried.append((rss, p1, centre))
+            rss, trusted, at, rss_at = _judged(prep, values)
+            tried.append((rss, p1, centre, at, rss_at))
             if _consistent(p1, _nis_scale(prep, sigma, rss)) and (trusted or stage == STAGES[-1]):
                 stopped = stage
                 break
@@ -559,7 +579,8 @@ def filter(
         raise failure or ComputationError("no start of the filter could follow the log")
     # A pass the search trusts; after a scan of the whole range (which the fit's search
     # takes as it finds it), the one whose estimate fits the track best.
-    rss, p_final, centre = tried[-1] if stopped in STAGES[:-1] else min(tried, key=lambda x: x[0])
+    chosen = tried[-1] if stopped in STAGES[:-1] else min(tried, key=lambda x: x[0])
+    rss, p_final, centre, at, rss_at = chosen
     v1, C1, names1 = _estimates(layout, p_final.x_end, p_final.P_end, fixed_values)
     for _ in range(MAX_REPEATS):  # it followed the log, not from its start: again
         if _consistent(p_final, _nis_scale(prep, sigma, rss)):
@@ -568,18 +589,19 @@ def filter(
         p_final = one_pass(centre, _first_sd(centre, unbalance_sd), sigma, stride)
         n_passes, n_steps = n_passes + 1, n_steps + p_final.n_steps
         v1, C1, names1 = _estimates(layout, p_final.x_end, p_final.P_end, fixed_values)
-        rss = _rss(prep, v1)
+        rss = rss_at = _rss(prep, v1)
+        at = v1
     p_first = p_final
     summaries.append(_pass_summary(centre["spin"], p_final, v1))
     if opts.passes == 2:
         if prep.stated_noise is None and _consistent(p_final):
-            sigma = _left_sigma(prep, rss)  # rss is v1's
+            sigma = _left_sigma(prep, rss_at)
         wide = _first_sd(centre, unbalance_sd)
         sd1 = dict(zip(names1, np.sqrt(np.clip(np.diag(C1), 0.0, None)), strict=True))
         sd2 = {k: min(wide[k], opts.recentre * sd1[k]) if k in sd1 else wide[k] for k in wide}
         sd2["alpha"] = min(wide["alpha"], opts.recentre * _ab_sd(p_final))
         for _ in range(NOISE_ITERATIONS):
-            p_final = one_pass(v1, sd2, sigma)
+            p_final = one_pass(at, sd2, sigma)
             n_passes, n_steps = n_passes + 1, n_steps + p_final.n_steps
             if prep.stated_noise is not None:
                 break
@@ -594,7 +616,7 @@ def filter(
         x_end, P_end = _without_prior(layout, problem.free, priors[id(p_final)], x_end, P_end, kept)
     values, cov, names = _estimates(layout, x_end, P_end, fixed_values)
     if opts.passes == 2:
-        summaries.append(_pass_summary(v1["spin"], p_final, values))
+        summaries.append(_pass_summary(at["spin"], p_final, values))
     free_names = list(problem.free)
     order = [names.index(n) for n in free_names]
     cov = cov[np.ix_(order, order)]
