@@ -119,13 +119,18 @@ def test_the_filter_measures_alpha_on_unbalanced_missiles(kind, spin):
         _measures(kind, spin)
 
 
+def _no_malalignment_track():
+    """An alpha = 0 motor on a missile with 0.01 in of CG offset and 0.05 mrad of
+    tilt at 7 rev/s."""
+    run = malinv.simulate("report-typical", 0.0, 0.0, 7.0, cg_offset_x=0.01 * INCH, tilt_y=5e-5)
+    return run.to_track(0.02, 3)
+
+
 @pytest.fixture(scope="module")
 def no_malalignment():
-    """An alpha = 0 motor on a missile with 0.01 in of CG offset and 0.05 mrad of
-    tilt at 7 rev/s, filtered with that unbalance known."""
-    run = malinv.simulate("report-typical", 0.0, 0.0, 7.0, cg_offset_x=0.01 * INCH, tilt_y=5e-5)
+    """The alpha = 0 track filtered with its unbalance known."""
     known = {"cg_offset_x": 0.01, "cg_offset_y": 0.0, "tilt_x": 0.0, "tilt_y": 5e-5}
-    return malinv.filter(run.to_track(0.02, 3), fixed=known)
+    return malinv.filter(_no_malalignment_track(), fixed=known)
 
 
 @pytest.mark.slow
@@ -143,6 +148,18 @@ def test_alpha_zero_with_a_known_unbalance_is_not_detected(no_malalignment):
     unbalance free), not the missile hanging still: with that null it was "detected"
     at p = 0. Measured: p = 0.59, upper limit 5.0 urad."""
     d = no_malalignment.detection
+    assert not d.detected and d.p_value > 0.05, d
+    assert "unbalance profiled" in d.method
+    assert 4e-6 < d.alpha_upper95 < 6e-6
+
+
+@pytest.mark.slow
+def test_alpha_zero_with_the_unbalance_free_is_not_detected():
+    """The same track with the unbalance free: not detected (p = 0.59 measured), with
+    the profiled upper limit (5.0 urad), and a measurement."""
+    r = malinv.filter(_no_malalignment_track(), free=["unbalance"])
+    d = r.detection
+    assert r.measurement
     assert not d.detected and d.p_value > 0.05, d
     assert "unbalance profiled" in d.method
     assert 4e-6 < d.alpha_upper95 < 6e-6
