@@ -119,19 +119,23 @@ def test_the_filter_measures_alpha_on_unbalanced_missiles(kind, spin):
         _measures(kind, spin)
 
 
+def _no_malalignment_track():
+    """An alpha = 0 motor on a missile with 0.01 in of CG offset and 0.05 mrad of
+    tilt at 7 rev/s."""
+    run = malinv.simulate("report-typical", 0.0, 0.0, 7.0, cg_offset_x=0.01 * INCH, tilt_y=5e-5)
+    return run.to_track(0.02, 3)
+
+
 @pytest.fixture(scope="module")
 def no_malalignment():
-    """An alpha = 0 motor on a missile with 0.01 in of CG offset and 0.05 mrad of
-    tilt at 7 rev/s, filtered with that unbalance known."""
-    run = malinv.simulate("report-typical", 0.0, 0.0, 7.0, cg_offset_x=0.01 * INCH, tilt_y=5e-5)
+    """The alpha = 0 track filtered with its unbalance known."""
     known = {"cg_offset_x": 0.01, "cg_offset_y": 0.0, "tilt_x": 0.0, "tilt_y": 5e-5}
-    return malinv.filter(run.to_track(0.02, 3), fixed=known)
+    return malinv.filter(_no_malalignment_track(), fixed=known)
 
 
 @pytest.mark.slow
 def test_alpha_zero_with_a_known_unbalance_is_measured_as_zero(no_malalignment):
-    """What holds today: the estimate is a measurement and alpha is within 3 standard
-    errors of 0 (the detection calls it detected: the test below)."""
+    """The estimate is a measurement and alpha is within 3 standard errors of 0."""
     r = no_malalignment
     assert r.measurement
     alpha = r.parameters["alpha"]
@@ -139,11 +143,23 @@ def test_alpha_zero_with_a_known_unbalance_is_measured_as_zero(no_malalignment):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="the detection's null model is the missile hanging still (TrackProblem.null_rss), "
-    "not the unbalance's own motion: it needs the profiled statistic of the fit's branch",
-)
-def test_alpha_zero_with_unbalance_is_not_detected(no_malalignment):
+def test_alpha_zero_with_a_known_unbalance_is_not_detected(no_malalignment):
+    """The detection's null holds the unbalance's own motion (profiled, as with the
+    unbalance free), not the missile hanging still: with that null it was "detected"
+    at p = 0. Measured: p = 0.59, upper limit 5.0 urad."""
     d = no_malalignment.detection
-    assert not d.detected and d.alpha_upper95 is not None
+    assert not d.detected and d.p_value > 0.05, d
+    assert "unbalance profiled" in d.method
+    assert 4e-6 < d.alpha_upper95 < 6e-6
+
+
+@pytest.mark.slow
+def test_alpha_zero_with_the_unbalance_free_is_not_detected():
+    """The same track with the unbalance free: not detected (p = 0.59 measured), with
+    the profiled upper limit (5.0 urad), and a measurement."""
+    r = malinv.filter(_no_malalignment_track(), free=["unbalance"])
+    d = r.detection
+    assert r.measurement
+    assert not d.detected and d.p_value > 0.05, d
+    assert "unbalance profiled" in d.method
+    assert 4e-6 < d.alpha_upper95 < 6e-6
