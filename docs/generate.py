@@ -36,6 +36,12 @@ import sys
 import tempfile
 from pathlib import Path
 
+# One BLAS thread, as in the tests (tests/conftest.py), set before numpy loads: the last
+# digits of a full-precision float depend on the BLAS's summation order, which depends
+# on its thread count, and the check must see the digits the doc shows.
+for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_name] = "1"
+
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"
 FENCE = re.compile(r"^```")
