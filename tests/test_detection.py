@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from conftest import noisy_track
-from malinv import Track, fit, load_missile
+from malinv import Track, fit, load_missile, simulate
 from malinv.dynamics.missile import Table
 from malinv.dynamics.simulation import default_times
+from malinv.parameters import MAX_ALPHA_RAD
 from malinv.planning.bounds import cramer_rao
 
 # The default fit estimates the unbalance; these checks are of the balanced fit.
@@ -129,3 +130,34 @@ def test_the_upper_limit_covers():
     assert len(limits) >= 20
     covered = int(np.sum(np.array(limits) >= crb))
     assert covered >= _binomial(len(limits), 0.95)[0], (covered, len(limits))
+
+
+@pytest.mark.parametrize(
+    "spin, bounds, case, index",
+    [
+        (5.0, 10.0, 7, 0),
+        pytest.param(10.0, 6.0, 10, 1, marks=pytest.mark.slow),
+    ],
+)
+def test_a_weak_malalignment_not_detected_with_the_unbalance_free_is_below_the_limit(
+    spin, bounds, case, index
+):
+    """A balanced missile's weak malalignment (6-10 balanced bounds), fitted by the
+    default fit (the unbalance free), is not detected on these tracks of
+    ``benchmarks/study_ambiguity.py`` (the same seeds); its upper limit must still lie
+    above the truth. It did not when the limit was taken only over the spins where the
+    unbalance alone fits best (the weak malalignment's drift is absorbed there by the
+    unbalance's templates): 0 of 15 such tracks at 5 rev/s and 10 bounds covered,
+    1 of 23 at 10 rev/s and 6 bounds, these two among them."""
+    rng = np.random.default_rng([20261216, case, index])
+    alpha = bounds * cramer_rao(default_times(), {"alpha": 1e-4, "phase": 0.4, "spin": spin},
+                                0.02 * INCH)["alpha"]  # fmt: skip
+    phase = float(rng.uniform(-np.pi, np.pi))
+    track = simulate("report-typical", alpha, phase, spin).to_track(0.02, seed=rng)
+    det = fit(track).detection
+    assert not det.detected
+    assert alpha < det.alpha_upper95 < MAX_ALPHA_RAD, (alpha, det.alpha_upper95)
+    # The limit is the largest over every spin the data allow (5-6e-4 rad here, 60-120
+    # times alpha: a fast spin barely responds to alpha); the stand's spin range,
+    # as the report advises, detects it.
+    assert fit(track, spin_range=(spin - 1.0, spin + 1.0)).detection.detected

@@ -156,7 +156,9 @@ def calibrated_p(u: float, maxima: np.ndarray) -> float:
 
 def calibrated(statistic: float, k: int, basis: np.ndarray, upper_limit, method: str) -> Detection:
     """The verdict with the null distribution from :func:`null_maxima`; the search
-    extent is reported as the basis rank (in ``search_area``) for information."""
+    extent is reported as the basis rank (in ``search_area``) for information.
+    ``upper_limit(threshold)`` gives the 95% upper limit on alpha (rad) from the
+    critical value; it is called only when nothing is detected."""
     if basis.shape[0] == 1:  # one template: the chi-square itself
         p = chi2_sf(statistic, k)
         threshold_value = threshold(k, 0.0)
@@ -166,7 +168,7 @@ def calibrated(statistic: float, k: int, basis: np.ndarray, upper_limit, method:
         p = calibrated_p(statistic, maxima)
         threshold_value = float(np.quantile(maxima, 1.0 - LEVEL))
     detected = p < LEVEL
-    limit = None if detected else upper_limit()
+    limit = None if detected else upper_limit(threshold_value)
     return Detection(
         detected=bool(detected),
         p_value=p,

@@ -482,9 +482,6 @@ def _likelihood_ratio(problem: TrackProblem, residual: np.ndarray) -> float:
     return max(2 * problem.n * math.log(max(rss0, 1e-300) / rss1), 0.0)
 
 
-SPIN_SET_CHI2 = 3.84  # chi-square(1) 95%: the spins the unbalance alone allows
-
-
 def _wald(free: list[str], values: dict[str, float], covariance: np.ndarray) -> float:
     """The Wald statistic for the malalignment (alpha and, when free, the phase: the
     complex amplitude), with every other free parameter profiled:
@@ -550,24 +547,29 @@ def _detection(
     q = f.projection / max(sigma0, 1e-300)
     scale = sigma0 * s.field_scanner.base_alpha
 
-    # With the unbalance profiled its signal may fix the spin: the limit is the largest
-    # over the trials the data allow with no malalignment (within SPIN_SET_CHI2).
-    allowed = np.ones(f.projection.shape, bool)
-    if f.null_cost is not None:
-        null_chi2 = f.null_cost / max(sigma0, 1e-300) ** 2
-        allowed = null_chi2 - np.min(null_chi2) <= SPIN_SET_CHI2
+    amplitude = q.real if k == 1 else np.abs(q)
+    power = amplitude**2
+    null = None if f.null_cost is None else f.null_cost / max(sigma0, 1e-300) ** 2
 
-    def upper() -> float:
-        amplitude = q.real if k == 1 else np.abs(q)
+    def upper(threshold: float) -> float:
+        """The largest per-trial upper limit over the trials the data allow: every
+        trial, or, with the unbalance profiled (whose own signal may fix the spin),
+        those whose fit with a malalignment (unbalance fitted there) is within the
+        detection's ``threshold`` of the best, the set that covers the true spin
+        (:func:`malinv.estimation.detection.confidence_set`). The fit with no
+        malalignment is no guide to it: where the malalignment is weak its drift is
+        absorbed by the unbalance's templates at spins it is not at."""
+        allowed = np.ones(q.shape, bool)
+        if null is not None:
+            stat = power - (null - np.min(null))
+            allowed = np.max(stat) - stat <= threshold
         limit = det.alpha_upper_limit(amplitude[allowed], f.norm[allowed], scale, k)
         return min(limit, MAX_ALPHA_RAD)
 
-    power = np.abs(q) ** 2 if k == 2 else q.real**2
-    if f.null_cost is not None:
+    if null is not None:
         # The likelihood ratio with the unbalance profiled: the best fit with no
         # malalignment (unbalance and offsets fitted, at any spin) against the best
         # with it, on the scan's samples.
-        null = f.null_cost / max(sigma0, 1e-300) ** 2
         grid_statistic = float(np.min(null) - np.min(null - power))
         profile = " with the unbalance profiled (its templates projected out)"
     else:
@@ -587,10 +589,9 @@ def _detection(
         )
         found = det.detect(grid_statistic, k, length, area, None, method)
         if not found.detected:
-            found = det.detect(grid_statistic, k, length, area, upper(), method)
+            found = det.detect(grid_statistic, k, length, area, upper(found.threshold), method)
     confidence = None
     if found.detected and "spin" in problem.free and found.threshold is not None:
-        null = None if f.null_cost is None else f.null_cost / max(sigma0, 1e-300) ** 2
         confidence = det.confidence_set(q, f.norm, scale, s.field_spins, k, found.threshold, null)
     return found, confidence
 
