@@ -127,8 +127,10 @@ UKF_FIELDS = (
     ("max_steps", _I64, "long long"),  # substeps allowed in the whole call
     ("max_panels", _I64, "long long"),  # panels allowed between two samples
     ("ut", _PTR, "const double *"),  # Merwe's alpha, beta, kappa
-    ("x_hist", _PTR, "double *"),
-    ("P_hist", _PTR, "double *"),
+    ("x_hist", _PTR, "double *"),  # (N, n)
+    ("n_kept", _INT, "int"),  # elements of P kept per sample
+    ("kept", _PTR, "const int *"),  # (n_kept) their row-major indices r n + c in P
+    ("P_kept", _PTR, "double *"),  # (N, n_kept) those elements after each sample
     ("innov", _PTR, "double *"),
     ("S_hist", _PTR, "double *"),
     ("nis", _PTR, "double *"),

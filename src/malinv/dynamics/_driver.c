@@ -605,13 +605,21 @@ static void malinv_ukf_measure(const double *s, const double *q_ref, const int *
  *
  * The prior x0, P0, q_ref0 is at t_start (the filter predicts from there to t[0]); the
  * attitude error of x0 must be zero. Process noise Q = q_rate dt + diag(q_floor) per
- * step. Outputs per sample: x_hist (N, n) and P_hist (N, n, n) after the step, innov
+ * step. Outputs per sample: x_hist (N, n) and P_kept (N, n_kept) after the step (the
+ * elements of P at the row-major indices `kept`: all n n of them, or only those the
+ * caller reads, so that a long log's memory is not N n n doubles), innov
  * (N, 2) and S_hist (N, 3: Sxx, Sxy, Syy) of the update (NaN without one), nis (N);
  * x_end, P_end, q_end: the final state, covariance and reference; fail: the sample of
  * a failure. Returns a status. */
 static int malinv_ukf_body(malinv_ukf_args *a) {
     int n = a->n, N = a->n_samples;
     if (n < 8 || n > MALINV_UKF_MAX || N < 1 || a->max_panels < 1) return MALINV_BAD_ARGUMENTS;
+    if (a->n_kept < 0 || a->n_kept > n * n || (a->n_kept > 0 && !(a->kept && a->P_kept))) {
+        return MALINV_BAD_ARGUMENTS;
+    }
+    for (int j = 0; j < a->n_kept; j++) {
+        if (a->kept[j] < 0 || a->kept[j] >= n * n) return MALINV_BAD_ARGUMENTS;
+    }
     if (a->step < 0 || a->step >= MALINV_N_STEPS) return MALINV_BAD_ARGUMENTS;
     malinv_ws ws;
     int status = malinv_ws_init(&ws, a->step, -1, 0, NULL, -1);
@@ -775,7 +783,9 @@ static int malinv_ukf_body(malinv_ukf_args *a) {
             status = MALINV_NOT_FINITE; a->fail = k; break;
         }
         memcpy(a->x_hist + (long long)n * k, x, sizeof(double) * n);
-        memcpy(a->P_hist + (long long)n * n * k, P, sizeof(double) * n * n);
+        for (int j = 0; j < a->n_kept; j++) {
+            a->P_kept[(long long)a->n_kept * k + j] = P[a->kept[j]];
+        }
         if (t[k] > t_prev) t_prev = t[k];
     }
     memcpy(a->x_end, x, sizeof(double) * n);

@@ -434,27 +434,27 @@ def _estimates(
 
 def _history(prep: Prepared, layout: ukf.Layout, result_pass: ukf.Pass,
              free: tuple[str, ...], stride: int = 1) -> FilterHistory:  # fmt: skip
-    x, P = result_pass.x, result_pass.P
+    x, cov = result_pass.x, result_pass.cov
     a, b = x[:, 6], x[:, 7]
     alpha = np.hypot(a, b)
     safe = np.where(alpha > 0, alpha, 1.0)
-    var_a = (a**2 * P[:, 6, 6] + 2 * a * b * P[:, 6, 7] + b**2 * P[:, 7, 7]) / safe**2
-    var_p = (b**2 * P[:, 6, 6] - 2 * a * b * P[:, 6, 7] + a**2 * P[:, 7, 7]) / safe**4
+    var_a = (a**2 * cov(6, 6) + 2 * a * b * cov(6, 7) + b**2 * cov(7, 7)) / safe**2
+    var_p = (b**2 * cov(6, 6) - 2 * a * b * cov(6, 7) + a**2 * cov(7, 7)) / safe**4
     length = prep.track.length_factor
     values = {"alpha": alpha, "phase": np.arctan2(b, a), "spin": x[:, 5] / TWO_PI}
-    sd = {"alpha": np.sqrt(var_a), "phase": np.sqrt(var_p), "spin": np.sqrt(P[:, 5, 5]) / TWO_PI}
+    sd = {"alpha": np.sqrt(var_a), "phase": np.sqrt(var_p), "spin": np.sqrt(cov(5, 5)) / TWO_PI}
     for name in layout.extras:
         i = layout.index(name)
         scale = 1.0 / length if is_length(name) else 1.0
-        values[name], sd[name] = x[:, i] * scale, np.sqrt(P[:, i, i]) * scale
+        values[name], sd[name] = x[:, i] * scale, np.sqrt(cov(i, i)) * scale
     keep = [n for n in free if n in values]
-    S = result_pass.S
+    S3 = result_pass.S3
     return FilterHistory(
         t=prep.track.t[::stride].copy(),
         values={n: values[n] for n in keep},
         sd={n: sd[n] for n in keep},
         innovation=result_pass.innovation / length,
-        innovation_sd=np.sqrt(np.stack([S[:, 0, 0], S[:, 1, 1]], 1)) / length,
+        innovation_sd=np.sqrt(S3[:, ::2]) / length,
         nis=result_pass.nis.copy(),
     )
 
@@ -527,6 +527,7 @@ def filter(
     tr = prep.track
     meas = np.stack([tr.x, tr.y], axis=1)
     runner = ukf.run_fast if opts.implementation == "compiled" else ukf.run_filterpy
+    elements = ukf.history_kept(layout.n)
     q0 = np.array([1.0, 0.0, 0.0, 0.0])
     sigma = prep.stated_noise or prep.sigma_d
 
@@ -536,8 +537,9 @@ def filter(
         prior = _prior(layout, problem.free, centre, sd)
         R = np.eye(2) * sigma_m**2
         t, z = tr.t[::stride], meas[::stride]
+        # Of each sample's covariance only what the history reads (n + 1 of n n).
         done = runner(problem.setup, layout, t, z, prior.x0, prior.P0, q0, R, opts.tuning,
-                      problem.t0, opts.control)  # fmt: skip
+                      problem.t0, opts.control, kept=elements)  # fmt: skip
         priors[id(done)] = prior
         return done
 
@@ -601,6 +603,7 @@ def filter(
         sd2 = {k: min(wide[k], opts.recentre * sd1[k]) if k in sd1 else wide[k] for k in wide}
         sd2["alpha"] = min(wide["alpha"], opts.recentre * _ab_sd(p_final))
         for _ in range(NOISE_ITERATIONS):
+            del p_final  # the last pass's history freed before the next is made
             p_final = one_pass(at, sd2, sigma)
             n_passes, n_steps = n_passes + 1, n_steps + p_final.n_steps
             if prep.stated_noise is not None:

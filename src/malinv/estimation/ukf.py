@@ -132,17 +132,29 @@ class Tuning:
         return self.alpha, self.beta, 3.0 - n if self.kappa is None else self.kappa
 
 
+def history_kept(n: int) -> np.ndarray:
+    """The covariance elements a filter history reads (row-major indices ``r n + c``
+    into an ``n``-state P): every variance, and the covariance of ``a`` and ``b``
+    (alpha's and the phase's standard deviations need it). ``n + 1`` doubles a sample,
+    against ``n n`` for the whole matrix."""
+    return np.array([*(i * n + i for i in range(n)), 6 * n + 7], dtype=np.int32)
+
+
 @dataclass(frozen=True)
 class Pass:
     """One pass of the filter over a track.
 
     Attributes
     ----------
-    x, P
-        State (n, N) and covariance (n, N, N) after each sample (SI units).
-    innovation, S
-        Measured minus predicted nozzle X, Y (n, 2), m, and the innovation covariance
-        (n, 2, 2), m^2; NaN at dropouts.
+    x
+        State after each sample (N, n), SI units.
+    P_kept, kept
+        The covariance elements kept after each sample (N, k), and their row-major
+        indices ``r n + c`` (k); all ``n n`` of them unless the pass was asked for
+        fewer (:func:`history_kept`): :attr:`P` and :meth:`cov` read them.
+    innovation, S3
+        Measured minus predicted nozzle X, Y (N, 2), m, and the innovation covariance's
+        elements (N, 3: Sxx, Sxy, Syy), m^2 (:attr:`S` the matrices); NaN at dropouts.
     nis
         Normalised innovation squared per sample (NaN at dropouts).
     x_end, P_end, q_end
@@ -152,9 +164,10 @@ class Pass:
     """
 
     x: np.ndarray
-    P: np.ndarray
+    P_kept: np.ndarray
+    kept: np.ndarray
     innovation: np.ndarray
-    S: np.ndarray
+    S3: np.ndarray
     nis: np.ndarray
     x_end: np.ndarray
     P_end: np.ndarray
@@ -162,12 +175,47 @@ class Pass:
     n_steps: int
 
     @property
+    def P(self) -> np.ndarray:
+        """The covariance after each sample (N, n, n), m and rad as the state; only
+        when the pass kept every element (a :class:`ValueError` otherwise)."""
+        n = self.x.shape[1]
+        if not np.array_equal(self.kept, np.arange(n * n)):
+            raise ValueError("ukf.Pass: this pass kept only some covariance elements")
+        return self.P_kept.reshape(len(self.x), n, n)
+
+    def cov(self, r: int, c: int) -> np.ndarray:
+        """Element (r, c) of the covariance after each sample (N,): one the pass kept
+        (or its transpose: P is symmetric), else a :class:`ValueError`."""
+        n = self.x.shape[1]
+        for index in (r * n + c, c * n + r):
+            hit = np.flatnonzero(self.kept == index)
+            if hit.size:
+                return self.P_kept[:, hit[0]]
+        raise ValueError(f"ukf.Pass: covariance element ({r}, {c}) was not kept")
+
+    @property
+    def S(self) -> np.ndarray:
+        """The innovation covariance after each sample (N, 2, 2), m^2."""
+        s3 = self.S3
+        return np.stack([s3[:, :2], s3[:, 1:]], axis=1)
+
+    @property
     def log_likelihood(self) -> float:
         """Sum over updates of log N(innovation; 0, S): the data's likelihood under
         this pass's model and start."""
         ok = ~np.isnan(self.nis)
-        det = self.S[ok, 0, 0] * self.S[ok, 1, 1] - self.S[ok, 0, 1] ** 2
+        det = self.S3[ok, 0] * self.S3[ok, 2] - self.S3[ok, 1] ** 2
         return float(-0.5 * np.sum(self.nis[ok] + np.log(det) + 2 * math.log(2 * math.pi)))
+
+
+def _kept(n: int, kept: np.ndarray | None) -> np.ndarray:
+    """The row-major indices of P to keep: ``kept`` checked, or all of them."""
+    if kept is None:
+        return np.arange(n * n, dtype=np.int32)
+    out = np.ascontiguousarray(kept, dtype=np.int32)
+    if out.ndim != 1 or np.any(out < 0) or np.any(out >= n * n):
+        raise ValueError(f"ukf: kept must be indices into an {n} x {n} covariance")
+    return out
 
 
 def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -240,6 +288,7 @@ def run_fast(
     t_start: float = 0.0,
     control: StepControl = DEFAULT_CONTROL,
     floor: np.ndarray | None = None,
+    kept: np.ndarray | None = None,
 ) -> Pass:
     """One pass in the compiled driver.
 
@@ -261,11 +310,18 @@ def run_fast(
     floor
         Process-noise floor added to P's diagonal each step (default: ``tuning.floor``
         times the prior's variances; give it when continuing a pass from its end).
+    kept
+        Row-major indices ``r n + c`` of the covariance elements to keep after each
+        sample (:func:`history_kept`: what a filter history reads); default all
+        ``n n``, which at a million samples and 11 states is 1 GB.
     """
     loaded = _compiled.load()
     if loaded.ukf is None:
-        return run_filterpy(setup, layout, t, meas, x0, P0, q0, R, tuning, t_start, control, floor)
+        return run_filterpy(
+            setup, layout, t, meas, x0, P0, q0, R, tuning, t_start, control, floor, kept
+        )
     n, N = layout.n, len(t)
+    kept = _kept(n, kept)
     t = np.ascontiguousarray(t, float)
     meas = np.ascontiguousarray(meas, float)
     x0 = np.array(x0, float)
@@ -290,7 +346,7 @@ def run_fast(
             f"({max_panels} panels, more than {MAX_PANELS_PER_GAP}): check the log's clock"
         )
     out = {
-        "x": np.empty((N, n)), "P": np.empty((N, n, n)), "innovation": np.empty((N, 2)),
+        "x": np.empty((N, n)), "P": np.empty((N, len(kept))), "innovation": np.empty((N, 2)),
         "S3": np.empty((N, 3)), "nis": np.empty(N),
     }  # fmt: skip
     x_end, P_end, q_end = np.empty(n), np.empty((n, n)), np.empty(4)
@@ -307,7 +363,8 @@ def run_fast(
         h_max=float(control.h_max_s), nozzle_z=float(setup.missile.nozzle_z_m),
         max_turn=float(control.max_turn_rad), max_rate=float(control.max_rate_rad_s),
         max_steps=int(control.max_steps), max_panels=max_panels,
-        x_hist=out["x"].ctypes.data, P_hist=out["P"].ctypes.data,
+        x_hist=out["x"].ctypes.data, n_kept=len(kept), kept=kept.ctypes.data,
+        P_kept=out["P"].ctypes.data,
         innov=out["innovation"].ctypes.data, S_hist=out["S3"].ctypes.data,
         nis=out["nis"].ctypes.data, x_end=x_end.ctypes.data, P_end=P_end.ctypes.data,
         q_end=q_end.ctypes.data,
@@ -319,10 +376,8 @@ def run_fast(
     if ign >= 0:
         out["x"][:, ign] += t_start
         x_end[ign] += t_start
-    s3 = out["S3"]
-    S = np.stack([np.stack([s3[:, 0], s3[:, 1]], -1), np.stack([s3[:, 1], s3[:, 2]], -1)], 1)
     return Pass(
-        out["x"], out["P"], out["innovation"], S, out["nis"], x_end, P_end, q_end,
+        out["x"], out["P"], kept, out["innovation"], out["S3"], out["nis"], x_end, P_end, q_end,
         int(args.n_steps),
     )  # fmt: skip
 
@@ -340,6 +395,7 @@ def run_filterpy(
     t_start: float = 0.0,
     control: StepControl = DEFAULT_CONTROL,
     floor: np.ndarray | None = None,
+    kept: np.ndarray | None = None,
 ) -> Pass:
     """One pass with stock filterpy (``UnscentedKalmanFilter``,
     ``MerweScaledSigmaPoints``), the model called once per sigma point: the reference
@@ -380,9 +436,10 @@ def run_filterpy(
     ukf.R = np.array(R, float)
     floor = np.diag(tuning.floor * np.diag(P0) if floor is None else np.asarray(floor, float))
     N = len(t)
+    kept = _kept(n, kept)
     hist = {
-        "x": np.empty((N, n)), "P": np.empty((N, n, n)), "innovation": np.full((N, 2), np.nan),
-        "S": np.full((N, 2, 2), np.nan), "nis": np.full(N, np.nan),
+        "x": np.empty((N, n)), "P": np.empty((N, len(kept))), "innovation": np.full((N, 2), np.nan),
+        "S3": np.full((N, 3), np.nan), "nis": np.full(N, np.nan),
     }  # fmt: skip
     for i in range(N):
         now["t1"] = max(float(t[i]), now["t0"])
@@ -393,7 +450,7 @@ def run_filterpy(
             if not np.any(np.isnan(meas[i])):
                 ukf.update(meas[i])
                 hist["innovation"][i] = ukf.y
-                hist["S"][i] = ukf.S
+                hist["S3"][i] = ukf.S[0, 0], ukf.S[0, 1], ukf.S[1, 1]
                 hist["nis"][i] = float(ukf.y @ np.linalg.inv(ukf.S) @ ukf.y)
         except (np.linalg.LinAlgError, ValueError):
             raise _failure(5, float(t[i])) from None
@@ -401,9 +458,9 @@ def run_filterpy(
         q = _qmul(now["q_new"], qexp(ukf.x[:3]))
         now["q_ref"] = q / np.linalg.norm(q)
         ukf.x[:3] = 0.0
-        hist["x"][i], hist["P"][i] = ukf.x, ukf.P
+        hist["x"][i], hist["P"][i] = ukf.x, ukf.P.reshape(-1)[kept]
         now["t0"] = now["t1"]
     return Pass(
-        hist["x"], hist["P"], hist["innovation"], hist["S"], hist["nis"], ukf.x.copy(),
+        hist["x"], hist["P"], kept, hist["innovation"], hist["S3"], hist["nis"], ukf.x.copy(),
         ukf.P.copy(), now["q_ref"].copy(), 0,
     )  # fmt: skip
