@@ -141,20 +141,28 @@ def describe() -> str:
     return "\n".join(rows)
 
 
+# The one grammar of a number written as text, for option values and file cells alike:
+# a plain decimal in ASCII digits (not ``1_0``, ``inf``, ``0x10``, a decimal comma or
+# digits of other scripts), at most MAX_NUMBER_TEXT characters.
 _DECIMAL = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
 _WHOLE = re.compile(r"[+-]?[0-9]+")
 MAX_NUMBER_TEXT = 100  # characters of a number written as text
 
 
-def decimal(text: str) -> float | None:
-    """A number written as a plain decimal (``-1.5``, ``2e-3``; not ``1_0``, ``nan``,
-    ``inf``, ``0x10`` or digits of other scripts), spaces around it allowed, as a
-    float; None if the text is not one, or too large to be finite."""
-    s = text.strip()
-    if len(s) > MAX_NUMBER_TEXT or not _DECIMAL.fullmatch(s):
+def number_text(text: str) -> float | None:
+    """The value of ``text`` (no spaces around it) if it is written as a plain decimal
+    (``-1.5``, ``.5``, ``2e-3``), else None; one too large for a float is ``inf``
+    (a file's reader then says it is not finite)."""
+    if len(text) > MAX_NUMBER_TEXT or not _DECIMAL.fullmatch(text):
         return None
-    number = float(s)
-    return number if math.isfinite(number) else None
+    return float(text)
+
+
+def decimal(text: str) -> float | None:
+    """A number written as a plain decimal (:func:`number_text`), spaces around it
+    allowed, as a float; None if the text is not one, or too large to be finite."""
+    number = number_text(text.strip())
+    return number if number is not None and math.isfinite(number) else None
 
 
 def whole_text(text: str) -> int | None:

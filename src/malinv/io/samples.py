@@ -16,7 +16,6 @@ already). A DataFrame's errors count rows from 0, as ``frame.iloc`` does.
 from __future__ import annotations
 
 import math
-import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
@@ -25,6 +24,7 @@ import numpy as np
 
 from .. import units
 from ..errors import IncompleteTrack, InputError
+from ..limits import number_text
 from ..parameters import check_value
 from .columns import ColumnMap, as_column_map, locate, split_name_unit
 
@@ -32,7 +32,6 @@ if TYPE_CHECKING:
     import pandas
 
 MIN_SAMPLES = 20
-MAX_NUMBER_CHARS = 100  # a plain decimal longer than this is not a measurement
 LENGTH_UNITS = ("in", "ft", "mm", "cm", "m")
 TIME_UNITS = ("s", "ms")
 THRUST_UNITS = {"lbf": units.LBF_N, "lb": units.LBF_N, "n": 1.0, "kn": 1000.0}
@@ -44,17 +43,16 @@ MAX_THRUST_N = 1e9
 MAX_TIME_S = 1e10
 LIMITS = {"thrust": MAX_THRUST_N, "spin": MAX_SPIN_REV_S}
 NUMERIC_METADATA = ("ignition_time",)
-_NUMBER = re.compile(r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?")
 
 
 def parse_number(text: str) -> float | None:
-    """A plain decimal (``-1.5``, ``.5``, ``2e-3``) or ``nan`` as a float, else None
-    (``1_0``, ``inf``, ``0x10``, a decimal comma, more than 100 characters)."""
-    if len(text) > MAX_NUMBER_CHARS:
-        return None
-    if _NUMBER.fullmatch(text):
-        return float(text)
-    return math.nan if text.lower() == "nan" else None
+    """A cell's number: a plain decimal as the command line reads one
+    (:func:`malinv.limits.number_text`: ``-1.5``, ``.5``, ``2e-3``; not ``1_0``,
+    ``inf``, ``0x10``, a decimal comma or other scripts' digits) or ``nan`` (a
+    dropout), as a float; else None."""
+    if text.lower() == "nan":
+        return math.nan
+    return number_text(text)
 
 
 def check_metadata(key: str, value: str, source: str, where: str) -> None:

@@ -23,6 +23,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import os
 import re
 import sys
 from array import array
@@ -32,7 +33,7 @@ from typing import TYPE_CHECKING, TextIO
 
 import numpy as np
 
-from .. import units
+from .. import limits, units
 from ..errors import IncompleteTrack, InputError
 from .columns import ColumnMap, as_column_map, locate, split_name_unit
 from .fileio import atomic_write_text
@@ -99,15 +100,43 @@ def _metadata(comments: list[tuple[int, str]], source: str) -> dict[str, str]:
 
 
 class _Lines:
-    """The lines of a text stream, remembering the last one (was it ended?)."""
+    """The lines of a text stream, remembering the last one (was it ended?), the
+    characters read so far and the longest line since :meth:`measure` was called."""
 
     def __init__(self, stream: TextIO) -> None:
         self.stream, self.last = stream, ""
+        self.chars = self.longest = 0
+
+    def measure(self) -> None:
+        """Start measuring the longest line (the data rows, past the header)."""
+        self.longest = 0
 
     def __iter__(self) -> Iterator[str]:
         for line in self.stream:
             self.last = line
+            self.chars += len(line)
+            self.longest = max(self.longest, len(line))
             yield line
+
+
+# A file is sized up from its first ROWS_SEEN data rows: at their longest, the bytes
+# left mean at least so many rows more. Past twice the samples a track may have it is
+# refused before the rest is read (twice: later rows may be longer, some rows are
+# dropouts); otherwise reading stops at the first sample past the limit.
+ROWS_SEEN = 1000
+
+
+def _too_many_rows(source: str, rows: int, size: int, lines: _Lines) -> InputError | None:
+    """An error if a file of ``size`` bytes, ``rows`` rows and ``lines.chars``
+    characters in, holds at least twice :data:`malinv.limits.MAX_SAMPLES` rows."""
+    at_least = rows + max(size - lines.chars, 0) / max(lines.longest, 1)
+    if at_least <= 2 * limits.MAX_SAMPLES:
+        return None
+    return InputError(
+        source, None, f"{size / 1e6:.0f} MB at {lines.longest} bytes or fewer a row is "
+        f"{at_least:.2g} rows or more: more than {limits.MAX_SAMPLES} samples in a track "
+        "(refused before reading it all; cut it to the firing)",
+    )  # fmt: skip
 
 
 def parse_track(
@@ -171,8 +200,10 @@ def _parse(
     columns: ColumnMap | None = None,
     length_unit: str | None = None,
     time_unit: str | None = None,
+    size: int | None = None,
 ) -> Track:
-    """Parse a track from a text stream, one line at a time."""
+    """Parse a track from a text stream, one line at a time (``size``: the stream's
+    bytes, when known, to refuse a file far too large from its first rows)."""
     lines = _Lines(stream)
     comments: list[tuple[int, str]] = []
     start, line = 0, ""
@@ -208,6 +239,9 @@ def _parse(
     number = start + 1
     failure: InputError | None = None
     cut = False  # the last row: fewer cells than the header and no line end
+    at_x, at_y = wanted.index("x"), wanted.index("y")
+    n_samples = 0
+    lines.measure()
     try:
         for row in reader:
             number = start + 1 + reader.line_num
@@ -238,12 +272,23 @@ def _parse(
                 values.append(value)
             if failure is not None:
                 break
+            n_samples += not (math.isnan(values[at_x]) or math.isnan(values[at_y]))
+            if n_samples > limits.MAX_SAMPLES:
+                failure = InputError(
+                    source, f"line {number}", f"more than {limits.MAX_SAMPLES} samples in a "
+                    "track (cut it to the firing)",
+                )  # fmt: skip
+                break
             for name, value in zip(wanted, values, strict=True):
                 cols[name].append(value)
             for name, i in zip(extra, extra_positions, strict=True):
                 value = parse_number(row[i].strip()) if i < len(row) else None
                 cols[name].append(math.nan if value is None else value)
             row_lines.append(number)
+            if size is not None and len(row_lines) == ROWS_SEEN:
+                failure = _too_many_rows(source, len(row_lines), size, lines)
+                if failure is not None:
+                    break
     except csv.Error as exc:
         failure = InputError(source, f"line {number + 1}", f"cannot read the row: {exc}")
     except UnicodeDecodeError as exc:
@@ -265,6 +310,14 @@ def _parse(
             pass
         raise failure
     return assemble(source, data, unit_of, places, "line", labels, metadata, extras)
+
+
+def _size(stream) -> int | None:
+    """The bytes of a regular file's stream from where it stands, or None."""
+    try:
+        return os.fstat(stream.fileno()).st_size - stream.tell()
+    except (OSError, ValueError, io.UnsupportedOperation):
+        return None
 
 
 def _not_a_number(source: str, line: int, name: str, text: str, label: str) -> InputError:
@@ -345,13 +398,14 @@ def read_track(
             return read_tdms(stream, source, column_map, length_unit, time_unit, complete_lines)
         if head.startswith((b"\xff\xfe", b"\xfe\xff")) or head.count(b"\x00") > 10:
             raise InputError(source, None, "the file looks like UTF-16: save it as UTF-8")
-        binary = stream
+        binary, size = stream, _size(stream) if seekable else None
         if complete_lines:
             data = stream.read()
             binary = io.BytesIO(data[: data.rfind(b"\n") + 1])
+            size = data.rfind(b"\n") + 1
         text = io.TextIOWrapper(binary, encoding="utf-8-sig", newline="")
         try:
-            return _parse(text, source, column_map, length_unit, time_unit)
+            return _parse(text, source, column_map, length_unit, time_unit, size)
         finally:
             text.detach()
     except UnicodeDecodeError as exc:
