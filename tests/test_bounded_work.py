@@ -1,18 +1,24 @@
 """Bounded work: a file far too large is refused from its first rows, reading stops at
-the first sample past the limit, and one number grammar serves options and cells."""
+the first sample past the limit, one number grammar serves options and cells, and
+long work is announced before it starts."""
 
 from __future__ import annotations
 
+import io
+import os
 import time
+from pathlib import Path
 
 import pytest
 
+import malinv
 from malinv import limits
 from malinv.cli import main
 from malinv.errors import InputError
 from malinv.io import samples, track
 from malinv.io.track import read_track
 
+DATA = Path(__file__).parents[1] / "data"
 HEADER = "t [s],x [in],y [in]\n"
 
 
@@ -77,3 +83,79 @@ def test_a_cell_may_be_nan_and_too_large_a_cell_is_out_of_range():
     with pytest.raises(InputError, match="line 32, column x: x = inf is out of range"):
         track.parse_track(HEADER + _rows(30) + "0.0300,1e999,0\n")
 
+
+class _Stop(Exception):
+    """Raised by the recorder: the work announced is not done."""
+
+
+@pytest.fixture
+def announced(monkeypatch):
+    """What the commands announce, with the work stopped at the announcement."""
+    seen = []
+
+    def record(cpu_s, what, jobs=1, stream=None):
+        seen.append((cpu_s, what, jobs))
+        raise _Stop
+
+    monkeypatch.setattr(limits, "announce", record)
+    return seen
+
+
+def test_long_work_is_announced_in_one_line_and_short_work_is_not():
+    out = io.StringIO()
+    assert limits.announce(9.0, "fit of a.csv", stream=out) == 9.0 and out.getvalue() == ""
+    assert limits.announce(95.0, "study of 400 tracks", jobs=1, stream=out) == 95.0
+    assert out.getvalue() == ("malinv: study of 400 tracks: about 2 min, estimated from its "
+                              "size (longer on a busy machine)\n")  # fmt: skip
+    out = io.StringIO()
+    two = min(2, os.cpu_count() or 1)
+    assert limits.announce(60.0, "design", jobs=2, stream=out) == 60.0 / two
+    assert out.getvalue().startswith(f"malinv: design: about {60 // two} s")
+
+
+def test_the_cost_grows_with_samples_tracks_and_spin():
+    fit = limits.work_seconds("fit", 1201, 10)
+    assert fit == pytest.approx(10 * (0.03 + 1.201e-2))
+    assert limits.work_seconds("fit", 1201, 10, spin=11.0) == pytest.approx(2 * fit)
+    assert limits.work_seconds("filter", 1_000_000) == pytest.approx(38.025)
+
+
+@pytest.mark.parametrize("estimator", ["fit", "filter"])
+def test_the_estimators_announce_their_samples(announced, estimator):
+    with pytest.raises(_Stop):
+        getattr(malinv, estimator)(DATA / "track_5rps.csv", fixed={"unbalance": 0})
+    (cpu_s, what, jobs), = announced  # fmt: skip
+    assert what == f"{estimator} of {DATA / 'track_5rps.csv'} (1201 samples)" and jobs == 1
+    assert cpu_s == limits.work_seconds(estimator, 1201)
+
+
+def test_a_study_announces_every_track_at_its_spin(announced):
+    with pytest.raises(_Stop):
+        malinv.study(spins=[5.0, 11.0], runs=300, estimator="both", workers=2)
+    (cpu_s, what, jobs), = announced  # fmt: skip
+    assert what == "study of 1200 tracks of 1201 samples" and jobs == 2
+    per = limits.work_seconds("fit", 1201, 300) + limits.work_seconds("filter", 1201, 300)
+    assert cpu_s == pytest.approx(3 * per)  # 5 rev/s once, 11 rev/s twice the work
+
+
+def test_a_design_announces_its_bounds_and_budgets(announced):
+    with pytest.raises(_Stop):
+        malinv.design(spins=[5.0, 11.0], rates_hz=[1000.0, 500.0], budget_spins=[11.0])
+    (cpu_s, what, _), = announced  # fmt: skip
+    assert what == "design of 4 settings and 1 budgets"
+    bounds = limits.work_seconds("design_bounds", 1201 + 601)
+    assert cpu_s == pytest.approx(3 * bounds + 2 * limits.work_seconds("design_budget", 1201))
+
+
+def test_the_command_line_says_it_before_the_work(capsys, monkeypatch):
+    """``study --runs 1000`` at 7.5 rev/s: about 60 s of fits; said, then stopped."""
+    from malinv.planning import study
+
+    def no_work(*args, **kwargs):
+        raise _Stop
+
+    monkeypatch.setattr(study, "tracks_for", no_work)
+    with pytest.raises(_Stop):
+        main(["study", "--spin", "7.5", "--runs", "1000"])
+    err = capsys.readouterr().err
+    assert err.startswith("malinv: study of 1000 tracks of 1201 samples: about 60 s")

@@ -128,6 +128,75 @@ WORK = {
 }  # fmt: skip
 
 
+# What the work costs, in CPU seconds on one core of the 2-core x86_64 machine of
+# docs/benchmarks.md, at 5 rev/s (measured warm on the studies' 1.2 s tracks at 1 kHz,
+# 100 of them, and on 1e5- and 1e6-sample logs; a busy machine takes longer, as
+# :func:`announce` says): an estimator per track and per sample, a design per sample
+# of its settings' bounds and of its budgets. The integration's substeps grow with the
+# spin, and so does the work: (|spin| + 1) / 6 of it (:func:`work_seconds`; a 101-spin
+# design from 0 to 25 rev/s took 126 s of CPU, estimated 134 s). MAX_STUDY_SAMPLES is
+# about 3 min of CPU for fits, 5 min for filters, divided among the workers: a study of
+# 100 tracks of 1201 samples at 5 rev/s took 4.9 s (fits) and 8.2 s (filters) as a
+# command, 0.5 s of it the start, so at the limit (4163 tracks) 3.1 and 5.3 min; of
+# 1e6-sample logs (5) about 50 s of fits or 3 min of filters.
+COST_S = {
+    "fit": (0.03, 1.0e-5),  # (a track, a sample)
+    "filter": (0.025, 3.8e-5),
+    "design_bounds": (0.0, 4.0e-5),  # a sample of a setting
+    "design_budget": (0.0, 4.5e-4),  # a sample of a budget's track
+}
+LONG_S = 10.0  # work expected to take longer is announced before it starts
+
+
+def work_seconds(kind: str, samples: int, tracks: int = 1, spin: float = 5.0) -> float:
+    """The CPU seconds of ``tracks`` tracks of ``samples`` samples each at ``spin``
+    (rev/s; for a design, ``tracks`` 1 and ``samples`` those at one spin), from
+    :data:`COST_S` and (|spin| + 1) / 6."""
+    per_track, per_sample = COST_S[kind]
+    return tracks * (per_track + per_sample * samples) * (abs(spin) + 1.0) / 6.0
+
+
+def share(jobs: int, cores: int, load: float) -> float:
+    """CPUs that ``jobs`` compute-bound processes get beside ``load`` others."""
+    if load + jobs <= cores:
+        return float(jobs)
+    return cores * jobs / (load + jobs)
+
+
+def about(seconds: float) -> str:
+    """A duration in round words: ``about 15 s``, ``about 4 min``."""
+    if seconds < 90:
+        return f"about {max(5, 5 * round(seconds / 5)):.0f} s"
+    return f"about {seconds / 60:.0f} min"
+
+
+def announce(cpu_s: float, what: str, jobs: int = 1, stream=None) -> float:
+    """Say on stderr, in one line, how long ``what`` should take, when it is long.
+
+    ``cpu_s`` (CPU seconds, :func:`work_seconds`) is spread over ``jobs`` processes (at
+    most one a core); when that exceeds :data:`LONG_S` the line ``malinv: WHAT: about
+    N s of work, estimated from its size (...)`` is written to ``stream`` (default
+    stderr). The machine's load is left out on purpose: the same inputs say the same
+    thing (a busy machine takes longer, and the line says so). Returns the expected
+    seconds.
+    """
+    import os
+    import sys
+
+    workers = max(1, min(jobs, os.cpu_count() or 1))
+    seconds = cpu_s / workers
+    if seconds > LONG_S:
+        spread = f" over {workers} processes" if workers > 1 else ""
+        out = sys.stderr if stream is None else stream
+        try:
+            out.write(f"malinv: {what}: {about(seconds)}{spread}, estimated from its size "
+                      "(longer on a busy machine)\n")  # fmt: skip
+            out.flush()
+        except (OSError, ValueError, AttributeError):  # no stderr to say it on
+            pass
+    return seconds
+
+
 def describe() -> str:
     """The ranges and the work limits as a text table (``docs/cli.md`` shows it)."""
     rows = [f"{'value':<20} {'range':<44} unit", f"{'-' * 20} {'-' * 44} ----"]

@@ -25,6 +25,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TextIO
 
+from ..limits import about, share
+
 RECORD = "build-time.json"
 # A build's CPU seconds on a 2-core x86_64 machine (benchmarks/bench_unbalance.py):
 # generating the C code (one thread), then compiling it (split over the units).
@@ -56,13 +58,6 @@ class Estimate:
     measured: bool
 
 
-def _share(jobs: int, cores: int, load: float) -> float:
-    """CPUs that ``jobs`` compute-bound processes get beside ``load`` others."""
-    if load + jobs <= cores:
-        return float(jobs)
-    return cores * jobs / (load + jobs)
-
-
 def estimate(
     cache: Path, units: int, cores: int | None = None, load: float | None = None
 ) -> Estimate:
@@ -89,14 +84,8 @@ def estimate(
         measured = True
     except (OSError, ValueError, KeyError, TypeError):
         pass
-    seconds = codegen / _share(1, cores, load) + compile_ / _share(units, cores, load)
+    seconds = codegen / share(1, cores, load) + compile_ / share(units, cores, load)
     return Estimate(seconds, cores, load, measured)
-
-
-def _about(seconds: float) -> str:
-    if seconds < 90:
-        return f"about {max(5, 5 * round(seconds / 5)):.0f} s"
-    return f"about {seconds / 60:.0f} min"
 
 
 def message(est: Estimate, cache: Path, waiting: bool = False) -> str:
@@ -107,7 +96,7 @@ def message(est: Estimate, cache: Path, waiting: bool = False) -> str:
         if waiting
         else f"malinv: building the compiled model once for this version (cached in {cache})"
     )
-    return f"{head}: {_about(est.seconds)} on {est.cores} cores at load {est.load:.1f}, {basis}"
+    return f"{head}: {about(est.seconds)} on {est.cores} cores at load {est.load:.1f}, {basis}"
 
 
 class Build:

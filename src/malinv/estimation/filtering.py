@@ -525,6 +525,8 @@ def filter(
     _check_free(problem)
     layout = _layout(prep)
     tr = prep.track
+    limits.announce(limits.work_seconds("filter", len(tr.t)),
+                    f"filter of {tr.source} ({len(tr.t)} samples)")  # fmt: skip
     meas = np.stack([tr.x, tr.y], axis=1)
     runner = ukf.run_fast if opts.implementation == "compiled" else ukf.run_filterpy
     elements = ukf.history_kept(layout.n)

@@ -203,6 +203,8 @@ def fit(
         track, missile, free, fixed, units, inertia_rate_terms, noise, spin_range, thrust,
         opts.control, columns, length_unit, time_unit,
     )  # fmt: skip
+    n = len(prep.track.t)
+    limits.announce(limits.work_seconds("fit", n), f"fit of {prep.track.source} ({n} samples)")
     problem, s = prep.problem, prep.search
     sol, fit_ok, n_starts = s.solve(loss, prep.f_scale, opts.exhaustive)
     chosen = s.choose_start(sol, loss, prep.f_scale)

@@ -477,6 +477,10 @@ def design(
     limits.samples(budget, src, "budget_spins", limits.MAX_BUDGET_SAMPLES,
                    f"the budgets at {len(at)} spin(s) (draw them at fewer spins, "
                    "--budget-at, or on a shorter or slower track)")  # fmt: skip
+    per_spin = len(alphas) * sum(counts.values())
+    cpu_s = sum(limits.work_seconds("design_bounds", per_spin, spin=s) for s in spins)
+    cpu_s += sum(limits.work_seconds("design_budget", budget // len(at), spin=s) for s in at)
+    limits.announce(cpu_s, f"design of {settings} settings and {len(at)} budgets")
     m = load_missile(missile)
     out = DesignResult(m.name, float(noise_in), tuple(names), ring_radius_in=ring_radius_in)
     from .bounds import cramer_rao

@@ -275,6 +275,10 @@ def study(
     limits.samples(total, src, "runs", limits.MAX_STUDY_SAMPLES,
                    f"the {runs * len(spins) * len(kinds)} tracks to estimate (fewer runs, "
                    "spins or samples)")  # fmt: skip
+    jobs = workers if isinstance(workers, int) and not isinstance(workers, bool) else 1
+    cpu_s = sum(limits.work_seconds(k, len(t), runs, s) for k in kinds for s in spins)
+    n_tracks = runs * len(spins) * len(kinds)
+    limits.announce(cpu_s, f"study of {n_tracks} tracks of {len(t)} samples", jobs)
     m = load_missile(missile)
     true_unbalance = _unbalance_in(unbalance)
     if unbalance_spread is not None:
