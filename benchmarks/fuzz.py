@@ -27,22 +27,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).parents[1]
 SEED = 20261216
-VALUES = [
-    "0", "1", "-1", "5", "0.02", "-0.5", "1e-300", "1e300", "-1e300", "1e9", "nan", "inf",
-    "-inf", "1_0", "0x10", "", " ", "-", "--", "1:2", "-10:10", "0:50:0.5", "0:1e6:1e-3", "5:1",
-    "1,2", "-1,2", "1,2,3", "a=1", "spin=5", "thrust_level=0.1", "alpha=1e300", "\u0663", "1e",
-    "9" * 120, "=", ",", ":", "thrust_scale=1", "ignition_time", "fit", "filter", "both",
-]  # fmt: skip
-OPTIONS = {
-    "filter": ["--noise", "--spin-range", "--fix", "--free", "--timeout", "--thrust",
-               "--columns", "--missile"],
-    "batch": ["--jobs", "--noise", "--spin-range", "--fix", "--free", "--estimator", "--loss",
-              "--columns"],
-    "design": ["--spin", "--rate", "--duration", "--noise", "--alpha", "--phase",
-               "--ring-radius", "--free", "--budget", "--budget-at", "--units"],
-    "study": ["--spin", "--alpha", "--phase", "--noise", "--noise-rho", "--ignition-time",
-              "--offset", "--seed", "--estimator", "--free", "--perturb"],
-}  # fmt: skip
+sys.path.insert(0, str(ROOT / "tests"))
+from fuzz_options import COMMAND_OPTIONS as OPTIONS  # noqa: E402  (one list with the suite's)
+from fuzz_options import HOSTILE_VALUES as VALUES  # noqa: E402
 
 
 def _value(rng: random.Random) -> str:

@@ -12,6 +12,7 @@ from pathlib import Path
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from fuzz_options import COMMAND_OPTIONS, HOSTILE_VALUES
 from malinv import ComputationError, InputError, fit
 from malinv.cli import build_parser, main, parse_fix, parse_names, parse_range
 from malinv.dynamics.missile import parse_missile
@@ -99,26 +100,7 @@ def test_fits_of_mutated_tracks(text):
 # The input (a log, a track, a missile) does not exist, so a command whose options all
 # pass stops at it in one line: every option is parsed and checked (the API's checks
 # come before the inputs are read), and nothing is computed.
-OPTION_VALUES = st.one_of(
-    st.sampled_from(
-        ["0", "1", "-1", "5", "0.02", "-0.5", "1e-300", "1e300", "-1e300", "1e9", "nan", "inf",
-         "-inf", "1_0", "0x10", "", " ", "-", "--", "1:2", "-10:10", "0:50:0.5", "0:1e6:1e-3",
-         "5:1", "1,2", "-1,2", "1,2,3", "a=1", "spin=5", "thrust_level=0.1", "alpha=1e300",
-         "٣", "1e", "9" * 120, "=", ",", ":"]
-    ),
-    st.text(max_size=12),
-)  # fmt: skip
-COMMAND_OPTIONS = {
-    "filter": ["--noise", "--spin-range", "--fix", "--free", "--timeout", "--thrust",
-               "--columns", "--missile"],
-    "batch": ["--jobs", "--noise", "--spin-range", "--fix", "--free", "--estimator", "--loss",
-              "--columns"],
-    "design": ["--spin", "--rate", "--duration", "--noise", "--alpha", "--phase",
-               "--ring-radius", "--free", "--budget", "--budget-at", "--units"],
-    "study": ["--spin", "--alpha", "--phase", "--rate", "--duration", "--noise", "--noise-rho",
-              "--ignition-time", "--offset", "--runs", "--seed", "--estimator", "--free",
-              "--perturb", "--jobs"],
-}  # fmt: skip
+OPTION_VALUES = st.one_of(st.sampled_from(HOSTILE_VALUES), st.text(max_size=12))
 
 
 @st.composite

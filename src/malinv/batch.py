@@ -39,7 +39,6 @@ import multiprocessing
 import os
 import signal
 import stat
-import sys
 import threading
 import time
 import warnings
@@ -587,11 +586,10 @@ def _progress_bar(total: int, progress) -> Callable[[dict[str, str]], None] | No
             progress(row, count["n"], total)
 
         return call
-    from tqdm import tqdm
+    from ._progress import bar as progress_bar
 
     label = progress if isinstance(progress, str) else "malinv batch"
-    bar = tqdm(total=total, desc=label, file=sys.stderr, unit="track", dynamic_ncols=True,
-               leave=True)  # fmt: skip
+    bar = progress_bar(total, label, "track", show=True, leave=True)
 
     def tick(row: dict[str, str]) -> None:
         bar.update(1)

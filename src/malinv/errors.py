@@ -9,8 +9,6 @@ cluster hands them back intact.
 
 from __future__ import annotations
 
-import math
-
 
 class MalinvError(Exception):
     """The base of every error malinv raises on purpose."""
@@ -57,14 +55,3 @@ class ComputationError(MalinvError, RuntimeError):
 
 class MalinvWarning(UserWarning):
     """A caveat malinv raises itself (the command line prints it as one line)."""
-
-
-def finite(source: str, name: str, value: object) -> float:
-    """``value`` as a float, or an :class:`InputError` naming ``name`` if not finite."""
-    try:
-        number = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError, OverflowError):
-        raise InputError(source, name, f"expected a number, got {value!r:.40}") from None
-    if not math.isfinite(number):
-        raise InputError(source, name, f"must be a finite number, got {number}")
-    return number

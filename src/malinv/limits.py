@@ -381,28 +381,3 @@ def _num(value: float) -> str:
 def _shown(value: object) -> str:
     text = repr(value)
     return text if len(text) <= 40 else text[:37] + "..."
-
-
-class _Quiet:
-    """A progress bar that shows nothing."""
-
-    def update(self, n: int = 1) -> None:
-        """Count ``n`` more steps (nothing shown)."""
-
-    def close(self) -> None:
-        """End the bar (nothing shown)."""
-
-
-def progress_bar(total: int, what: str, show: bool | None):
-    """A progress bar on stderr over ``total`` steps of ``what`` (tqdm: it shows the
-    rate and the time left) when ``show``; else one that shows nothing. Either has
-    ``update(n=1)`` and ``close()``."""
-    if show is not None and not isinstance(show, bool):
-        raise InputError(what, "progress", f"expected None, True or False, got {_shown(show)}")
-    if not show:
-        return _Quiet()
-    import sys
-
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=what, file=sys.stderr, dynamic_ncols=True, leave=False)

@@ -81,24 +81,26 @@ def local_fit(
     inertia_rate_terms: bool = False,
     control: StepControl | None = None,
     default_free: tuple[str, ...] = DEFAULT_FREE,
+    caller: str = "local_fit",
 ) -> lsq.Solution:
     """A local least-squares fit from ``start`` (no search): what a fit started at a
     given point reaches. Arguments as for :func:`fit`; ``start`` gives values (SI,
     spin in rev/s) for the free parameters it names, the rest start at defaults;
     ``default_free`` is what is free without being named (as for
-    :func:`~malinv.estimation.problem.resolve_parameters`).
+    :func:`~malinv.estimation.problem.resolve_parameters`); ``caller`` is named in
+    errors (``"design"`` for its error budget).
 
     Returns the solver's :class:`~malinv.estimation.lsq.Solution` (its ``cost`` is half the sum
     of squared residuals in m^2).
     """
-    track = check_track(track)
+    track = check_track(track, caller)
     check_span(track)
     m = load_missile(missile)
     free_names, values = resolve_parameters(
-        track, limits.names(free, "local_fit", "free"),
-        limits.fixed_values(fixed, "local_fit", "fixed"), m.unbalance, default_free,
+        track, limits.names(free, caller, "free"), limits.fixed_values(fixed, caller, "fixed"),
+        m.unbalance, default_free, caller,
     )  # fmt: skip
-    start = limits.fixed_values(start, "local_fit", "start")
+    start = limits.fixed_values(start, caller, "start")
     values.update({k: v for k, v in start.items() if k in free_names})
     setup = Setup(m, units, inertia_rate_terms)
     problem = TrackProblem(setup, track.t, track.x, track.y, free_names, values, control)

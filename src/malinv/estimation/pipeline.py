@@ -115,12 +115,13 @@ def prepare(
     limits.choice(units, UNIT_SYSTEMS, caller, "units")
     limits.flag(inertia_rate_terms, caller, "inertia_rate_terms")
     check_control(control, caller, "control")
-    tr = check_track(as_track(track, columns=columns, length_unit=length_unit, time_unit=time_unit))
+    tr = as_track(track, columns=columns, length_unit=length_unit, time_unit=time_unit)
+    tr = check_track(tr, caller)
     if noise is not None:
         noise = limits.NOISE.check(noise, caller, "noise", tr.length_factor, tr.length_unit)
     tr, notes = _without_outliers(tr)
     m = load_missile(logs.log_missile(tr, missile))
-    free_names, values = resolve_parameters(tr, free, fixed, m.unbalance, default_free)
+    free_names, values = resolve_parameters(tr, free, fixed, m.unbalance, default_free, caller)
     trigger = logs.log_ignition(tr)
     if (
         trigger is not None
@@ -133,7 +134,7 @@ def prepare(
     if logs.uses_measured(tr, thrust):
         if "ignition_time" in free_names:
             raise InputError(
-                "fit", "free", "the measured thrust gives the ignition time: it cannot be free "
+                caller, "free", "the measured thrust gives the ignition time: it cannot be free "
                 "(use thrust='nominal' to fit it)",
             )  # fmt: skip
         known = trigger is not None or "ignition_time" in (fixed or {})
@@ -143,7 +144,7 @@ def prepare(
         values["ignition_time"] = curve.onset
     logs.check_channels(tr, nominal, values["ignition_time"])
     stated_noise = None if noise is None else noise * tr.length_factor
-    spins = check_spin_range(spin_range)
+    spins = check_spin_range(spin_range, caller)
     doubts = tuple(d for d in [logs.spin_mixup(tr)] if d)
     if spin_range is None and not doubts:
         spins = logs.spin_range_from(tr, spins)
@@ -163,14 +164,15 @@ def prepare(
     )  # fmt: skip
 
 
-def check_track(track: Track) -> Track:
+def check_track(track: Track, source: str = "fit") -> Track:
     """A :class:`Track` within an estimator's work, or an :class:`InputError` saying
     why not. The Track checked its arrays when it was made (one length, finite, ``t``
     strictly increasing, a known unit); here: at most ``MAX_SAMPLES`` samples
     (:mod:`malinv.limits`) and positions within the reader's range. Its span is
-    :func:`check_span`'s (after the clock's own checks, whose hints are better)."""
+    :func:`check_span`'s (after the clock's own checks, whose hints are better).
+    ``source`` names the caller in the error for what is not a Track."""
     if not isinstance(track, Track):
-        raise InputError("fit", "track", f"expected a Track, got {type(track).__name__}")
+        raise InputError(source, "track", f"expected a Track, got {type(track).__name__}")
     src = track.source
     limits.samples(len(track.t), src, None)
     for name in ("x", "y"):

@@ -208,6 +208,7 @@ def resolve_parameters(
     fixed: dict[str, float] | None,
     known: dict[str, float] | None = None,
     default_free: tuple[str, ...] = DEFAULT_FREE,
+    source: str = "fit",
 ) -> tuple[list[str], dict[str, float]]:
     """The free parameter names (malinv's order) and every parameter's value (SI) from
     a user's extra ``free`` names and ``fixed`` values (reporting units; offsets and CG
@@ -219,7 +220,8 @@ def resolve_parameters(
     values unless ``free`` names it (it then starts there); a kind it does not give is
     estimated, from zero. ``default_free`` is what is estimated without being named
     (the fit's :data:`~malinv.parameters.DEFAULT_FREE`; the filter, which does not yet
-    estimate the unbalance, passes :data:`~malinv.parameters.BALANCED_FREE`).
+    estimate the unbalance, passes :data:`~malinv.parameters.BALANCED_FREE`). ``source``
+    names the caller in errors (``"fit"``, ``"filter"``, ``"design"``).
 
     Raises
     ------
@@ -229,23 +231,23 @@ def resolve_parameters(
     """
     fixed_si: dict[str, float] = {}
     for key, value in (fixed or {}).items():
-        for name in expand_names([key], "fit", "fixed"):
-            number = check_value(name, value, "fit", f"fixed {name}", track.length_factor)
+        for name in expand_names([key], source, "fixed"):
+            number = check_value(name, value, source, f"fixed {name}", track.length_factor)
             fixed_si[name] = number * (track.length_factor if is_length(name) else 1.0)
-    extra = expand_names(list(free), "fit", "free")
+    extra = expand_names(list(free), source, "free")
     both = [n for n in extra if n in fixed_si]
     if both:
-        raise InputError("fit", "free", f"{', '.join(both)} cannot be both free and fixed")
+        raise InputError(source, "free", f"{', '.join(both)} cannot be both free and fixed")
     known = dict(known or {})
     given = {
         name for kind in (STATIC, COUPLE) if any(known.get(n, 0.0) for n in kind) for name in kind
     }
     defaults = [n for n in default_free if n not in given]
-    names = [n for n in expand_names(defaults + extra, "fit", "free") if n not in fixed_si]
+    names = [n for n in expand_names(defaults + extra, source, "free") if n not in fixed_si]
     # The unbalance last, as in PARAMETERS (the balanced order is unchanged).
     names = [n for n in names if n not in UNBALANCE] + [n for n in names if n in UNBALANCE]
     if not names:
-        raise InputError("fit", "fixed", "every parameter is fixed: nothing to estimate")
+        raise InputError(source, "fixed", "every parameter is fixed: nothing to estimate")
     values = dict(DEFAULT_VALUES)
     values.update(known)
     values.update(fixed_si)
@@ -283,13 +285,16 @@ def check_clock(track: Track, missile: Missile, ignition_time: float, free: bool
         )
 
 
-def check_spin_range(spin_range: tuple[float, float] | None) -> tuple[float, float]:
-    """The spin range to search (rev/s): ``spin_range`` checked, or the whole +-50 rev/s."""
+def check_spin_range(
+    spin_range: tuple[float, float] | None, source: str = "fit"
+) -> tuple[float, float]:
+    """The spin range to search (rev/s): ``spin_range`` checked, or the whole +-50 rev/s
+    (``source``: the caller, named in errors)."""
     if spin_range is None:
         return (-MAX_SPIN_REV_S, MAX_SPIN_REV_S)
     lo, hi = (float(v) for v in spin_range)
     if not (math.isfinite(lo) and math.isfinite(hi)) or lo >= hi:
-        raise InputError("fit", "spin_range", f"expected LO < HI, got {lo:g}, {hi:g}")
+        raise InputError(source, "spin_range", f"expected LO < HI, got {lo:g}, {hi:g}")
     if max(abs(lo), abs(hi)) > MAX_SPIN_REV_S:
-        raise InputError("fit", "spin_range", f"must lie within +-{MAX_SPIN_REV_S:g} rev/s")
+        raise InputError(source, "spin_range", f"must lie within +-{MAX_SPIN_REV_S:g} rev/s")
     return (lo, hi)

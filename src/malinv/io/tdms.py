@@ -31,7 +31,7 @@ from typing import BinaryIO
 
 import numpy as np
 
-from .. import units
+from .. import limits, units
 from ..errors import InputError
 from .columns import ColumnMap, locate
 from .samples import TIME_UNITS, Track, assemble, check_metadata, check_units
@@ -118,13 +118,14 @@ class _Timing:
 
 
 def _finite(value, source: str, label: str, name: str) -> float:
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        raise InputError(source, label, f"{name} = {str(value)[:40]!r} is not a number") from None
-    if not np.isfinite(number):
-        raise InputError(source, label, f"{name} = {number} is not finite")
-    return number
+    """A waveform property's number: a number (:func:`malinv.limits.real`), or text
+    written as the one grammar of numbers has it (:func:`malinv.limits.number_text`)."""
+    if isinstance(value, str):
+        number = limits.number_text(value.strip())
+        if number is None:
+            raise InputError(source, label, f"{name} = {value[:40]!r} is not a number")
+        value = number
+    return limits.real(value, source, f"{label}, {name}")
 
 
 def _timing(channel, source: str, label: str) -> _Timing | None:

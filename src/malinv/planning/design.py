@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import limits
+from .. import _progress, limits
 from .._threads import one_thread
 from ..dynamics.missile import Missile, Table, load_missile
 from ..dynamics.simulation import UNIT_SYSTEMS, default_times, sample_count, simulate
@@ -261,7 +261,8 @@ def _bias(
     t, x, y = true_track(missile, setting, {term: size}, units)
     track = Track(t, x, y, "in", source=f"<budget {term}>")
     extra = [n for n in free if n not in BALANCED_FREE]
-    sol = local_fit(track, truth, missile, extra, units=units, default_free=BALANCED_FREE)
+    sol = local_fit(track, truth, missile, extra, units=units, default_free=BALANCED_FREE,
+                    caller="design")  # fmt: skip
     names = expand_names(list(BALANCED_FREE) + free, "design", "free")
     fitted = dict(truth, **dict(zip(names, sol.x, strict=True)))
     if fitted["alpha"] < 0:  # the same track: (alpha, phase) ~ (-alpha, phase + pi)
@@ -485,7 +486,8 @@ def design(
     out = DesignResult(m.name, float(noise_in), tuple(names), ring_radius_in=ring_radius_in)
     from .bounds import cramer_rao
 
-    bar = limits.progress_bar(len(spins) + len(at) * len(BUDGET), "design", progress)
+    show = progress is not None and limits.flag(progress, src, "progress")
+    bar = _progress.bar(len(spins) + len(at) * len(BUDGET), "design", "step", show)
     for spin in spins:
         for rate in rates:
             for duration in durations:

@@ -45,7 +45,6 @@ from typing import NamedTuple
 import numpy as np
 
 from .. import limits
-from ..errors import finite
 
 DT_S = 1e-4  # T, the integration step
 STEPS_PER_ROW = 20  # J
@@ -133,7 +132,7 @@ def listing_steps(
         The state after each of the ``ROWS * STEPS_PER_ROW`` = 10000 steps.
     """
     a = limits.ALPHA.check(alpha, "listing", "alpha")
-    c2 = finite("listing", "m1_segment2_coefficient", m1_segment2_coefficient)
+    c2 = limits.real(m1_segment2_coefficient, "listing", "m1_segment2_coefficient")
     a1 = a2 = a3 = a4 = a5 = a6 = a7 = a9 = 0.0
     a8 = 2.0 * math.pi * limits.SPIN.check(spin, "listing", "spin")
     # Zeroed by the listing and never set again: I2, I4 (inertia rates), M2, M3.
