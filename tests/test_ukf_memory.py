@@ -80,3 +80,20 @@ def test_a_pass_allocates_a_small_constant_a_sample():
         tracemalloc.stop()
     assert 8 * (2 * n + 8) <= peaks["lean"] <= 8 * (2 * n + 8) + 16
     assert peaks["whole"] >= peaks["lean"] + 8 * (n * n - n - 1)
+
+
+def test_the_filter_allocates_a_small_constant_a_sample():
+    """A whole filter (every pass, the verdicts, the history) of 12001 samples at 10
+    kHz: 594 bytes a sample at its peak (1266 when each pass kept every covariance)."""
+
+    def track(rate: float):
+        t = np.arange(round(1.2 * rate) + 1) / rate
+        return malinv.simulate("report-typical", 3e-3, 0.7, 5.3, t=t).to_track(0.02, 1)
+
+    malinv.filter(track(1000.0))  # the library and the caches, outside the count
+    long = track(10000.0)
+    tracemalloc.start()
+    malinv.filter(long)
+    peak = tracemalloc.get_traced_memory()[1] / len(long.t)
+    tracemalloc.stop()
+    assert peak < 650

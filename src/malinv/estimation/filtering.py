@@ -574,6 +574,10 @@ def filter(
             values, _, _ = _estimates(layout, p1.x_end, p1.P_end, fixed_values)
             rss, trusted, at, rss_at = _judged(prep, values)
             tried.append((rss, p1, centre, at, rss_at))
+            # Only the last pass and the best so far can be chosen below: the others'
+            # histories are let go (memory for one or two passes, not one a start).
+            best = min(tried, key=lambda x: x[0])
+            tried = [e for e in tried if e is best or e is tried[-1]]
             if _consistent(p1, _nis_scale(prep, sigma, rss)) and (trusted or stage == STAGES[-1]):
                 stopped = stage
                 break
