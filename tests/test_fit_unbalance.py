@@ -35,9 +35,6 @@ SPINS = (2.0, 5.0, 10.0, 15.0)
 STARTS = ("straight", "whirl", "equilibrium")
 FAST = {("static", 5.0, "straight"), ("both", 10.0, "whirl"), ("before", 15.0, "equilibrium")}
 # Known open cases (the issue note lists them): alpha is recovered, another check fails.
-OPEN = {
-    ("before", 2.0, "straight"): "the spin reads 3.9 standard errors low (alpha within 0.1)",
-}
 OPEN_NULL = {
     ("dynamic", 2.0): "not detected, but the search keeps the spin at 14.6 rev/s, not 2",
 }
@@ -57,15 +54,12 @@ def unbalanced_track(kind: str, spin: float, start: str, seed: int = 1, alpha: f
 
 def cases():
     """Every kind at every spin once, the start models in turn: every spin meets all
-    three start models, and every kind at least two (the fast and open cases keep
-    theirs)."""
-    chosen = {(kind, spin): start for kind, spin, start in (*FAST, *OPEN)}
+    three start models, and every kind at least two (the fast cases keep theirs)."""
+    chosen = {(kind, spin): start for kind, spin, start in FAST}
     for k, kind in enumerate((*KINDS, "before")):
         for j, spin in enumerate(SPINS):
             start = chosen.get((kind, spin), STARTS[(k + j) % len(STARTS)])
             marks = () if (kind, spin, start) in FAST else (pytest.mark.slow,)
-            if (kind, spin, start) in OPEN:
-                marks = (*marks, pytest.mark.xfail(strict=True, reason=OPEN[kind, spin, start]))
             yield pytest.param(kind, spin, start, marks=marks, id=f"{kind}-{spin:g}-{start}")
 
 

@@ -14,7 +14,9 @@ layer:
    (:meth:`~malinv.estimation.search.Search.trusted`), the next stage: the other
    spectral lines, then the whole spin range on the full track.
 5. **Start model**: with unbalance, the estimate polished under each start model,
-   the best kept (:meth:`~malinv.estimation.search.Search.choose_start`).
+   the one of the largest marginal likelihood kept
+   (:meth:`~malinv.estimation.search.Search.choose_start`), and the spread of the
+   starts' estimates added to its covariance.
 6. **Finish** (:func:`malinv.estimation.pipeline.finish`): the uncertainty, the
    calibrated detection, identifiability, the result.
 """
@@ -37,12 +39,12 @@ from ..dynamics.simulation import Setup
 from ..errors import InputError
 from ..io.columns import ColumnMap
 from ..io.track import Track
-from ..parameters import DEFAULT_FREE, MAX_SPIN_REV_S, canonical
+from ..parameters import DEFAULT_FREE, MAX_SPIN_REV_S, canonical, wrap_phase
 from . import lsq
 from .pipeline import Outcome, check_span, check_track, finish, prepare
 from .problem import TrackProblem, resolve_parameters
 from .result import FitResult
-from .uncertainty import analyse, noise_from_differences
+from .uncertainty import Uncertainty, analyse, noise_from_differences, start_choice_covariance
 
 if TYPE_CHECKING:
     import pandas
@@ -218,8 +220,37 @@ def fit(
         residual, jac = problem.residual_and_jacobian(problem.vector(values_hat))
     scale = max(float(np.max(np.abs(problem.data))), float(np.max(np.abs(residual))), 1e-9)
     unc = analyse(problem.free, jac, residual, problem.n, loss, prep.f_scale, opts.hac, scale)
+    unc = _with_start_choice(unc, problem, s.start_fits, values_hat)
     outcome = Outcome(
         values_hat, unc, residual, jac, fit_ok, sol.converged, sol.message, "least_squares",
         n_starts, problem.n_residual + problem.n_jacobian, loss, opts.hac,
     )  # fmt: skip
     return finish(prep, outcome, started)
+
+
+def _with_start_choice(
+    unc: Uncertainty,
+    problem: TrackProblem,
+    fits: dict[str, tuple[np.ndarray, float]],
+    values: dict[str, float],
+) -> Uncertainty:
+    """``unc`` with the choice of the start model in its covariances
+    (:func:`~malinv.estimation.uncertainty.start_choice_covariance`), from the starts
+    :meth:`~malinv.estimation.search.Search.choose_start` compared (``fits``: each
+    one's free parameters and score) about the chosen estimate ``values``
+    (canonical). Unchanged when no start was compared."""
+    if len(fits) < 2:
+        return unc
+    phase_free = "phase" in problem.free
+    chosen = problem.vector(values)
+    deviations, scores = [], []
+    for x, score in fits.values():
+        d = problem.vector(canonical(problem.full(x), phase_free)) - chosen
+        if phase_free:
+            k = problem.free.index("phase")
+            d[k] = wrap_phase(d[k])
+        deviations.append(d)
+        scores.append(score)
+    extra = start_choice_covariance(np.array(deviations), np.array(scores))
+    hac = None if unc.covariance_hac is None else unc.covariance_hac + extra
+    return replace(unc, covariance=unc.covariance + extra, covariance_hac=hac)

@@ -30,7 +30,7 @@ from ..errors import ComputationError
 from ..parameters import MAX_SPIN_REV_S, UNBALANCE
 from . import goodness, lsq, scan
 from .problem import TrackProblem
-from .uncertainty import information_inverse
+from .uncertainty import information_inverse, start_score
 
 STAGES = (0, 1, 2)
 TRUST_LINE_P = 0.01
@@ -107,6 +107,9 @@ class Search:
         self.field_spins: np.ndarray | None = None
         self._fast: scan.Scanner | None = None
         self._centres: list[float] = []
+        # Each start model :meth:`choose_start` compared: its estimate (free parameters)
+        # and its score (uncertainty.start_score), for the uncertainty of the choice.
+        self.start_fits: dict[str, tuple[np.ndarray, float]] = {}
         # The scans fit the unbalance too (and detection profiles it) where it is free
         # and the ignition known (scan.Scanner.profiled).
         self.profiled = scan.unbalance_free(problem.free) and not (
@@ -265,15 +268,19 @@ class Search:
 
     def choose_start(self, sol: lsq.Solution, loss: str, f_scale: float) -> lsq.Solution:
         """The estimate under the start model (:data:`~malinv.dynamics.start.START_MODELS`)
-        that describes the track best, and the problem's setup set to its start.
+        the track makes most likely, and the problem's setup set to its start.
 
         ``sol`` is under the problem's start; each other start is polished from it at
-        the scan's coarser accuracy (``COARSE_CONTROL``) and compared with ``sol``'s
-        cost at that accuracy; a start that fits better is polished at full accuracy
-        and kept if it still does. A balanced missile's starts coincide: ``sol`` is
-        returned as it is. A start that does not exist at the estimate (no whirl near
-        the pendulum resonance) is skipped."""
+        the scan's coarser accuracy (``COARSE_CONTROL``) and compared with ``sol`` at
+        that accuracy by its marginal likelihood
+        (:func:`~malinv.estimation.uncertainty.start_score`: the fit, and the posterior
+        volume); a start that scores better is polished at full accuracy and kept if it
+        still does. A balanced missile's starts coincide: ``sol`` is returned as it is.
+        A start that does not exist at the estimate (no whirl near the pendulum
+        resonance) is skipped. Each start compared is kept in :attr:`start_fits` (its
+        estimate, the chosen one's at full accuracy, and its score)."""
         p = self.problem
+        self.start_fits = {}
         if not p.unbalanced or not self._unbalance_significant(sol):
             return sol
 
@@ -291,21 +298,33 @@ class Search:
                 p.n_residual += trial.n_residual
                 p.n_jacobian += trial.n_jacobian
 
+        sigma = math.sqrt(float(sol.residual @ sol.residual) / max(2 * p.n - len(p.free), 1))
         here = TrackProblem.sharing(p, COARSE_CONTROL)
         r = here.residual(sol.x)
         p.n_residual += 1
-        best_cost, best_start, best_x = lsq.cost_of(r, loss, f_scale), p.setup.start, sol.x
+        best_score = start_score(lsq.cost_of(r, loss, f_scale), sol.jacobian, sigma)
+        best_start, best_x = p.setup.start, sol.x
+        self.start_fits[best_start] = (sol.x, best_score)
         for start in START_MODELS:
             if start == p.setup.start:
                 continue
             _, rough = polish(start, COARSE_CONTROL, sol.x, **COARSE_TOLERANCES)
-            if rough is not None and rough.cost < best_cost:
-                best_cost, best_start, best_x = rough.cost, start, rough.x
+            if rough is None:
+                continue
+            score = start_score(rough.cost, rough.jacobian, sigma)
+            self.start_fits[start] = (rough.x, score)
+            if score < best_score:
+                best_score, best_start, best_x = score, start, rough.x
         if best_start == p.setup.start:
             return sol
         trial, polished = polish(best_start, p.control, best_x)
-        if polished is None or polished.cost >= sol.cost:
+        if polished is None:
             return sol
+        if start_score(polished.cost, polished.jacobian, sigma) >= start_score(
+            sol.cost, sol.jacobian, sigma
+        ):
+            return sol
+        self.start_fits[best_start] = (polished.x, best_score)
         p.setup = trial.setup
         return polished
 

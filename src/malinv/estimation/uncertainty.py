@@ -261,6 +261,67 @@ def analyse(
     )
 
 
+def start_score(cost: float, jac: np.ndarray, sigma: float) -> float:
+    """Minus the log marginal likelihood of a start model's estimate, up to terms the
+    start models share: ``c / sigma^2 + log det(J^T J) / 2``.
+
+    The start models (:mod:`malinv.dynamics.start`) have the same parameters, taken
+    as equally likely before the track and under one flat prior: Laplace's
+    approximation of each model's marginal likelihood is then its maximum likelihood,
+    ``exp(-c / sigma^2)`` (``c`` half the sum of squares), times its posterior volume,
+    ``det(J^T J)^(-1/2)`` (MacKay 1992; Kass and Raftery 1995). A start whose
+    estimate only fits with the parameters pinned much tighter (hanging at
+    equilibrium, the CG offset sets the start's tilt) pays for it: it must fit better
+    by that much. A direction flatter than the identifiability limit (a singular value
+    of the column-scaled Jacobian below ``1 / sqrt(MAX_VIF)`` of the largest) counts as
+    at that limit: the prior's bounds, not the data, hold it.
+
+    Parameters
+    ----------
+    cost
+        Half the sum of squares (or the robust loss) at the estimate, m^2.
+    jac
+        The residuals' Jacobian at the estimate, (2 n, p).
+    sigma
+        The noise sigma, m, the same for every start compared.
+    """
+    scale, s, _ = scaled_svd(jac)
+    floor = s[0] / math.sqrt(MAX_VIF) if s.size and s[0] > 0 else 1.0
+    volume = float(np.sum(np.log(scale)) + np.sum(np.log(np.maximum(s, floor))))
+    return cost / max(sigma, 1e-300) ** 2 + volume
+
+
+def start_choice_covariance(deviations: np.ndarray, scores: np.ndarray) -> np.ndarray:
+    """The covariance the choice of the start model adds to the chosen estimate's.
+
+    Where the data barely tell the start models apart, each describes the track with
+    its own estimate. Each has the weight of its marginal likelihood,
+    ``w_k = exp(-s_k) / sum_j exp(-s_j)`` (``s_k`` its :func:`start_score`); the
+    choice adds the weighted spread of the estimates about the chosen one,
+    ``sum_k w_k d_k d_k^T`` (the between-model term of Burnham and Anderson's
+    unconditional variance, 2002, sec. 4.3.2). A start the track rules out has no
+    weight.
+
+    Parameters
+    ----------
+    deviations
+        (m, p): each compared start's estimate minus the chosen one, in the free
+        parameters' units (phase differences wrapped).
+    scores
+        (m,): each start's :func:`start_score`.
+
+    Returns
+    -------
+    numpy.ndarray
+        (p, p) covariance, in the parameters' units squared.
+    """
+    d = np.asarray(deviations, float)
+    score = np.asarray(scores, float)
+    w = np.exp(-(score - np.min(score)))
+    w /= w.sum()
+    return (d * w[:, None]).T @ d
+
+
 def t_quantile(dof: int, level: float = 0.975) -> float:
     """Student-t quantile (two-sided 95% by default)."""
     from .._special import t_quantile as quantile
