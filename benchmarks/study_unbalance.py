@@ -8,10 +8,11 @@ prints, for alpha: the coverage of the 95% intervals, the scatter of the estimat
 against the Cramér-Rao bound (the unbalance free, at the truth, from the truth's start),
 the mean standard error and the mean error (bias) against the bound, the start models
 the fit chose, and the runs that were measurements. Targets (issue 16): coverage
-93-97%, scatter within 10% of the bound. The verdict allows for the run count: the
-coverage passes when the count covered lies in the binomial 95% range of a true
-coverage within 93-97%, the scatter when the 95% chi-square interval of its ratio to the
-bound meets 0.9-1.1. The table is written into ``docs/uncertainty.md`` between its
+93-97%, scatter within 10% of the bound. The coverage's verdict allows for the run
+count: it passes when the count covered lies in the binomial 95% range of a true
+coverage within 93-97%. The scatter's passes when its ratio to the bound is within
+0.9-1.1; the ratio's 95% chi-square interval is printed beside it (about +-10% at 200
+runs). The table is written into ``docs/uncertainty.md`` between its
 ``study_unbalance`` markers.
 """
 
@@ -91,12 +92,12 @@ def main(argv: list[str]) -> int:
             f"{float(np.mean(errors)) / bound:>+6.2f}  {ok:>5d} of {runs}  {chosen}"
         )
         cover_ok = lo_count <= covered <= hi_count
-        scatter_ok = band[0] <= SCATTER[1] and band[1] >= SCATTER[0]
+        scatter_ok = SCATTER[0] <= ratio <= SCATTER[1]
         verdicts.append(cover_ok and scatter_ok)
         lines.append(
             f"{'':>5}  coverage {'PASS' if cover_ok else 'FAIL'} ({covered} of {runs} covered; "
             f"93-97% allows {lo_count}-{hi_count}), scatter {'PASS' if scatter_ok else 'FAIL'} "
-            f"(ratio's 95% interval {band[0]:.3f}-{band[1]:.3f}, target 0.9-1.1)"
+            f"(ratio {ratio:.3f}, target 0.9-1.1; its 95% interval {band[0]:.3f}-{band[1]:.3f})"
         )
     lines.append(f"verdict: {'PASS' if all(verdicts) else 'FAIL'}")
     text = "\n".join(lines)
