@@ -9,6 +9,9 @@
   ``B = (J^T J)^-1``, ``S`` the long-run covariance of the per-sample scores
   ``g_i = J_i^T r_i`` by a prewhitened Newey-West (Bartlett kernel) estimate, the
   bandwidth by Andrews' AR(1) plug-in rule.
+- The choice of the start model of an unbalanced missile (:func:`start_score`, the
+  marginal likelihood) and the spread it adds to the covariance
+  (:func:`start_choice_covariance`).
 - Identifiability from the information matrix: a free parameter with no effect on
   the track (a zero column), or on a flat direction (a variance inflation beyond
   ``MAX_VIF``: determined only in combination with others, see
@@ -284,6 +287,11 @@ def start_score(cost: float, jac: np.ndarray, sigma: float) -> float:
         The residuals' Jacobian at the estimate, (2 n, p).
     sigma
         The noise sigma, m, the same for every start compared.
+
+    Returns
+    -------
+    float
+        The score, in natural-log units (lower is more likely).
     """
     scale, s, _ = scaled_svd(jac)
     floor = s[0] / math.sqrt(MAX_VIF) if s.size and s[0] > 0 else 1.0
