@@ -1,7 +1,9 @@
 """Regenerate every command output and Python example output shown in docs/.
 
 Run ``python docs/generate.py`` from anywhere (``--check`` only reports stale blocks
-and exits 1 if there are any; ``tests/test_docs.py`` runs the check). The docs mark
+and exits 1 if there are any, a block being stale when its words or its numbers beyond
+their last written digit differ, :func:`same_up_to_rounding`; ``tests/test_docs.py``
+runs the check). The docs mark
 what is generated:
 
 - a line ``<!-- malinv: ARGS -->`` (one or more in a row) before a fenced block: the
@@ -279,9 +281,44 @@ def stale() -> list[str]:
     with scratch():
         for path in documents():
             text = path.read_text(encoding="utf-8")
-            if render(text) != text:
+            if not same_up_to_rounding(text, render(text)):
                 found.append(path.name)
     return found
+
+
+NUMBER = re.compile(r"(\d+(?:\.\d*)?(?:[eE][-+]?\d+)?)")
+
+
+def _last_place(number: str) -> float:
+    """The value of one unit in the last digit written (``"0.00404"``: 1e-5)."""
+    mantissa, _, exponent = number.lower().partition("e")
+    decimals = len(mantissa.partition(".")[2])
+    return 10.0 ** (int(exponent or 0) - decimals)
+
+
+def same_up_to_rounding(doc: str, code: str) -> bool:
+    """Whether the code prints the doc's text, up to the last digit of its numbers.
+
+    The words must be the same; each number may differ from the doc's by one unit in
+    its last written digit, or by 1e-12 relative (a full-precision float): the last
+    digits of a floating-point result depend on the BLAS's kernels and the CPU (a
+    sum's order), and a value that rounds near a half may print either way. A count
+    (38 against 48) or a digit further up is a difference."""
+    if doc == code:
+        return True
+    a, b = NUMBER.split(doc), NUMBER.split(code)
+    if len(a) != len(b):
+        return False
+    for k, (x, y) in enumerate(zip(a, b, strict=True)):
+        if x == y:
+            continue
+        if k % 2 == 0:  # the text between numbers
+            return False
+        fx, fy = float(x), float(y)
+        tolerance = max(1.5 * max(_last_place(x), _last_place(y)), 1e-12 * abs(fx))
+        if abs(fx - fy) > tolerance:
+            return False
+    return True
 
 
 def main(argv: list[str]) -> int:

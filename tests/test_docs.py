@@ -74,9 +74,27 @@ def _check(doc: Path, monte_carlo: bool) -> None:
     with GEN.scratch():
         fresh = GEN.render(text)
     diff = difflib.unified_diff(text.split("\n"), fresh.split("\n"), "doc", "code", lineterm="")
-    assert fresh == text, f"{doc.name} is stale (python docs/generate.py):\n" + "\n".join(
-        list(diff)[:30]
+    assert GEN.same_up_to_rounding(text, fresh), (
+        f"{doc.name} is stale (python docs/generate.py):\n" + "\n".join(list(diff)[:30])
     )
+
+
+@pytest.mark.parametrize(
+    "doc, code, same",
+    [
+        ("alpha 2.99981 +/- 0.00212 mrad", "alpha 2.99981 +/- 0.00212 mrad", True),
+        ("alpha 2.99981 +/- 0.00212 mrad", "alpha 2.99982 +/- 0.00211 mrad", True),
+        ('"lower95": 0.002996314753030521', '"lower95": 0.0029963147530305666', True),
+        ("phase 0.00404 rad", "phase 0.00397 rad", False),
+        ("38 model evaluations", "48 model evaluations", False),
+        ("1.5e-07 in", "1.6e-07 in", True),
+        ("1.5e-07 in", "1.8e-07 in", False),
+        ("converged (1 local fit)", "converged (2 local fits)", False),
+        ("p < 0.05", "p > 0.05", False),
+    ],
+)
+def test_a_doc_matches_up_to_the_last_digit_of_its_numbers(doc, code, same):
+    assert GEN.same_up_to_rounding(doc, code) is same
 
 
 def test_every_generated_block_of_every_doc_is_checked():
