@@ -9,8 +9,11 @@ median of repeats of:
 - ``malinv.fit(track, fixed={"unbalance": 0})``: the balanced fit, as malinv fitted
   before the unbalance was estimated;
 
-and prints the ratio. Target (issue 19 item 2): the default fit at most 2x the balanced
-fit. A missed target is reported, not an error. The table is printed and written into
+and prints the ratio, on the machine as it is and with a CPU burner beside it
+(``busy.py``). Target (issue 19 item 2): the default fit at most 2x the balanced fit,
+with the busy core. A missed target is reported, not an error. A balanced track with no
+malalignment is among the cases: a test stand's null firing, where the default fit
+searches the whole spin range with the unbalance profiled. The table is printed and written into
 ``docs/benchmarks.md`` between its ``bench_fit_unbalance`` markers.
 """
 
@@ -21,6 +24,7 @@ import sys
 import time
 from pathlib import Path
 
+from busy import MODES, load_average, machine
 from docblock import replace_block
 from malinv import fit, simulate
 from malinv.dynamics.simulation import default_times
@@ -38,6 +42,7 @@ CASES = [
     ("CG + tilt, 0.3 s spin before ignition", 2e-3, 10.0, {"cg_offset_x": E, "tilt_y": T},
      "whirl", 0.3),
     ("CG 0.005 in, alpha 0, 7 rev/s", 0.0, 7.0, {"cg_offset_x": E}, "straight", 0.0),
+    ("balanced, alpha 0, 5 rev/s", 0.0, 5.0, {}, "straight", 0.0),
 ]  # fmt: skip
 
 
@@ -52,28 +57,39 @@ def seconds(track, **kwargs) -> tuple[float, object]:
 
 def main(argv: list[str]) -> int:
     lines = [
-        f"{'track':<40} {'default':>9} {'balanced':>9} {'ratio':>6}  default: alpha, verdict",
+        f"{'track':<40} {'machine':<7} {'default':>9} {'balanced':>9} {'ratio':>6}  "
+        "default: alpha, verdict",
     ]
-    worst = 0.0
+    worst = dict.fromkeys(MODES, 0.0)
+    loads = []
     for name, alpha, spin, unbalance, start, ignition in CASES:
         run = simulate("report-typical", alpha, 0.4, spin, t=default_times(1.2 + ignition),
                        ignition_time=ignition, start=start, **unbalance)  # fmt: skip
         track = run.to_track(noise=0.02, seed=1)
         known = {"ignition_time": ignition} if ignition else {}
         fit(track, fixed=known or None)  # warm: compiled variants, caches
-        default, result = seconds(track, fixed=known or None)
-        balanced, _ = seconds(track, fixed={**known, "unbalance": 0})
-        ratio = default / balanced
-        worst = max(worst, ratio)
-        a = result.parameters["alpha"]
-        verdict = "measurement" if result.measurement else "NOT A MEASUREMENT"
-        detected = "detected" if result.detection.detected else "not detected"
-        lines.append(
-            f"{name:<40} {default:>8.2f}s {balanced:>8.2f}s {ratio:>6.2f}  "
-            f"{a.value * 1e3:.4f} +/- {a.stderr * 1e3:.4f} mrad, {verdict}, {detected}"
-        )
-    met = "met" if worst <= TARGET else "MISSED"
-    lines.append(f"worst ratio {worst:.2f} (target at most {TARGET:g}: {met})")
+        for mode in MODES:
+            loads.append(load_average())
+            with machine(mode):
+                default, result = seconds(track, fixed=known or None)
+                balanced, _ = seconds(track, fixed={**known, "unbalance": 0})
+            ratio = default / balanced
+            worst[mode] = max(worst[mode], ratio)
+            a = result.parameters["alpha"]
+            verdict = "measurement" if result.measurement else "NOT A MEASUREMENT"
+            detected = "detected" if result.detection.detected else "not detected"
+            lines.append(
+                f"{name:<40} {mode:<7} {default:>8.2f}s {balanced:>8.2f}s {ratio:>6.2f}  "
+                f"{a.value * 1e3:.4f} +/- {a.stderr * 1e3:.4f} mrad, {verdict}, {detected}"
+            )
+    loads.append(load_average())
+    for mode in MODES:
+        met = "met" if worst[mode] <= TARGET else "MISSED"
+        lines.append(f"worst ratio, {mode}: {worst[mode]:.2f} (target at most {TARGET:g}: {met})")
+    lines.append(
+        f"median of {REPEATS} warm fits each; load average {min(loads):.1f}-{max(loads):.1f} "
+        "during the run (2 cores)"
+    )
     text = "\n".join(lines)
     print(text)
     if "--no-doc" not in argv:
