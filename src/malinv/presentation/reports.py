@@ -166,7 +166,7 @@ def _unbalance_lines(r) -> list[str]:
         return []
     start = getattr(r, "start", "straight")
     lines = [
-        f"  start of the track: {start} (the start model that fits best)",
+        f"  start of the track: {start} (the most likely start model)",
         "  unbalance, as a balancing machine states it (angle from x' toward y'):",
         _balancer("static unbalance", u["static"]),
         _balancer("couple unbalance", u["couple"]),
