@@ -296,14 +296,25 @@ def _last_place(number: str) -> float:
     return 10.0 ** (int(exponent or 0) - decimals)
 
 
+def _significant(number: str) -> int:
+    """How many significant digits ``number`` is written with."""
+    digits = number.lower().partition("e")[0].replace(".", "").lstrip("0")
+    return len(digits)
+
+
+FULL_PRECISION = 12  # significant digits from which a number is a float printed in full
+FULL_RELATIVE = 1e-9
+
+
 def same_up_to_rounding(doc: str, code: str) -> bool:
     """Whether the code prints the doc's text, up to the last digit of its numbers.
 
     The words must be the same; each number may differ from the doc's by one unit in
-    its last written digit, or by 1e-12 relative (a full-precision float): the last
-    digits of a floating-point result depend on the BLAS's kernels and the CPU (a
-    sum's order), and a value that rounds near a half may print either way. A count
-    (38 against 48) or a digit further up is a difference."""
+    its last written digit, and a float printed in full (12 significant digits or more)
+    by 1e-9 relative: the last digits of a floating-point result depend on the BLAS's
+    kernels and the CPU (a sum's order; a standard error through a pseudo-inverse of
+    condition 1e5 moves at 1e-11), and a value that rounds near a half may print
+    either way. A count (38 against 48) or a digit further up is a difference."""
     if doc == code:
         return True
     a, b = NUMBER.split(doc), NUMBER.split(code)
@@ -315,7 +326,9 @@ def same_up_to_rounding(doc: str, code: str) -> bool:
         if k % 2 == 0:  # the text between numbers
             return False
         fx, fy = float(x), float(y)
-        tolerance = max(1.5 * max(_last_place(x), _last_place(y)), 1e-12 * abs(fx))
+        tolerance = 1.5 * max(_last_place(x), _last_place(y))
+        if min(_significant(x), _significant(y)) >= FULL_PRECISION:
+            tolerance = max(tolerance, FULL_RELATIVE * abs(fx))
         if abs(fx - fy) > tolerance:
             return False
     return True
