@@ -17,15 +17,22 @@ BALANCED = {"unbalance": 0}
 INCH = 0.0254
 
 
-def test_pure_noise_is_not_detected_and_gets_an_upper_limit():
-    result = fit(noisy_track(0.0, 0.0, 5.0, seed=11))
+@pytest.mark.parametrize(
+    "fixed",
+    [pytest.param(BALANCED, id="balanced"),
+     pytest.param(None, id="unbalance free", marks=pytest.mark.slow)],
+)  # fmt: skip
+def test_pure_noise_is_not_detected_and_gets_an_upper_limit(fixed):
+    """Balanced by default; with the unbalance free (the default fit: its null field
+    profiles the unbalance, ten times the CPU) in the slow run."""
+    result = fit(noisy_track(0.0, 0.0, 5.0, seed=11), fixed=fixed)
     det = result.detection
     assert det.detected is False and det.p_value > 0.05
     assert det.statistic < det.threshold
     alpha = result.parameters["alpha"]
     # The limit is set where alpha is least determined, at the fastest spin searched
     # (50 rev/s, one bound 5.9e-5 rad): with no signal a few bounds (2.5 here, 2.5-2.7
-    # over three seeds).
+    # over three seeds, balanced; 2.9 here with the unbalance free).
     t = default_times()
     fastest = cramer_rao(t, {"alpha": 1e-6, "phase": 0.0, "spin": 50.0}, 0.02 * INCH,
                          free=["alpha", "phase"])["alpha"]  # fmt: skip
@@ -42,9 +49,9 @@ def test_pure_noise_is_not_detected_and_gets_an_upper_limit():
 
 def test_a_known_spin_tightens_the_limit():
     track = noisy_track(0.0, 0.0, 5.0, seed=12)
-    wide = fit(track).detection
-    narrow = fit(track, spin_range=(4.0, 6.0)).detection
-    known = fit(track, fixed={"spin": 5.0}).detection
+    wide = fit(track, fixed=BALANCED).detection
+    narrow = fit(track, spin_range=(4.0, 6.0), fixed=BALANCED).detection
+    known = fit(track, fixed={"spin": 5.0, **BALANCED}).detection
     assert not (wide.detected or narrow.detected or known.detected)
     assert known.threshold < narrow.threshold < wide.threshold
     assert known.alpha_upper95 < narrow.alpha_upper95 < wide.alpha_upper95
@@ -63,7 +70,7 @@ def test_no_thrust_means_no_information_on_alpha():
     silent = m.with_options(thrust_n=Table(np.array([0.0, 1.0]), np.array([0.0, 0.0]), False))
     t = default_times()
     e = 0.02 * INCH * np.random.default_rng(3).standard_normal((2, len(t)))
-    result = fit(Track(t, e[0], e[1], "in"), missile=silent)
+    result = fit(Track(t, e[0], e[1], "in"), missile=silent, fixed=BALANCED)
     assert result.parameters["alpha"].identifiable is False
     assert result.parameters["alpha"].ci95 is None
     assert result.detection.detected is False and result.detection.alpha_upper95 is None
@@ -72,7 +79,7 @@ def test_no_thrust_means_no_information_on_alpha():
 
 def test_ignition_after_the_track_means_no_information_on_alpha():
     track = noisy_track(0.0, 0.0, 5.0, seed=14)
-    result = fit(track, fixed={"ignition_time": 5.0})
+    result = fit(track, fixed={"ignition_time": 5.0, **BALANCED})
     assert result.parameters["alpha"].identifiable is False
     assert result.detection.threshold is None and result.detection.alpha_upper95 is None
 

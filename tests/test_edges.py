@@ -20,6 +20,12 @@ from malinv.planning.bounds import cramer_rao
 from malinv.units import INCH_M
 
 DATA = Path(__file__).parents[1] / "data"
+# The bundled and simulated tracks here are of a balanced missile. The checks of the
+# advice, the candidates and the warnings' channels fit them balanced: with the
+# unbalance free (tested in test_fit_unbalance.py) a track the model does not describe
+# costs 3-4 times the CPU.
+BALANCED = {"unbalance": 0}
+FIX_BALANCED = ["--fix", "unbalance=0"]
 
 
 def _weak(spin: float, bounds: float, seed: int, phase: float = 0.3):
@@ -158,16 +164,19 @@ def _shifted(offset_in=(0.0, 0.0), ignition=0.0, seed=3):
 
 
 @pytest.mark.parametrize(
-    ("offset", "ignition", "names"),
+    ("offset", "ignition", "names", "fixed"),
     [
-        ((0.2, -0.1), 0.0, ["--free offset"]),
-        ((0.0, 0.0), 0.1, ["--free ignition_time"]),
-        ((0.3, -0.2), 0.085, ["--free offset", "--free ignition_time"]),
+        pytest.param((0.2, -0.1), 0.0, ["--free offset"], BALANCED, id="offset"),
+        pytest.param((0.0, 0.0), 0.1, ["--free ignition_time"], BALANCED, id="ignition"),
+        pytest.param((0.3, -0.2), 0.085, ["--free offset", "--free ignition_time"], BALANCED,
+                     id="both"),
+        pytest.param((0.3, -0.2), 0.085, ["--free offset", "--free ignition_time"], None,
+                     id="both-unbalance free", marks=pytest.mark.slow),
     ],
-    ids=["offset", "ignition", "both"],
-)
-def test_the_advice_names_the_cause(offset, ignition, names):
-    result = malinv.fit(_shifted(offset, ignition))
+)  # fmt: skip
+def test_the_advice_names_the_cause(offset, ignition, names, fixed):
+    """Fitted balanced by default; the default fit (the unbalance free) in the slow run."""
+    result = malinv.fit(_shifted(offset, ignition), fixed=fixed)
     assert not result.measurement
     text = result.warnings[0]
     found = re.findall(r"\((--free [a-z_]+)\)", text)
@@ -182,7 +191,7 @@ def test_the_advice_names_the_cause(offset, ignition, names):
 
 @pytest.fixture(scope="module")
 def wrong_missile():
-    return batch.fit_many([DATA / "track_5rps.csv"], missile="report-square-wave")
+    return batch.fit_many([DATA / "track_5rps.csv"], missile="report-square-wave", fixed=BALANCED)
 
 
 def test_a_wrong_missile_gets_no_false_advice(wrong_missile):
@@ -210,7 +219,7 @@ def test_the_json_carries_the_candidates(tmp_path, capsys):
     _, track = _weak(5.0, 5.0, 3)
     path = tmp_path / "weak.csv"
     malinv.write_track(path, track.t, track.x, track.y)
-    assert main(["fit", str(path), "--json"]) == 0
+    assert main(["fit", str(path), "--json", *FIX_BALANCED]) == 0
     out = json.loads(capsys.readouterr().out)
     assert len(out["spin_candidates"]) > 1
     assert out["spin_candidates"][0]["delta_chi2"] == 0.0
@@ -220,7 +229,7 @@ def test_the_json_carries_the_candidates(tmp_path, capsys):
 
 @pytest.mark.parametrize("json_flag", [[], ["--json"]], ids=["text", "json"])
 def test_not_a_measurement_is_said_on_stderr_whatever_stdout_carries(json_flag, capsys):
-    assert main(["fit", str(DATA / "track_delayed.csv"), *json_flag]) == 0
+    assert main(["fit", str(DATA / "track_delayed.csv"), *json_flag, *FIX_BALANCED]) == 0
     err = capsys.readouterr().err.splitlines()
     assert err and all(line.startswith("malinv: warning: ") for line in err)
     assert "so the values are not a measurement" in err[0] and "--free offset" in err[0]
@@ -232,7 +241,7 @@ def test_a_figure_s_title_carries_the_verdict():
     from malinv.presentation.plots import fit_figure
 
     good = fit_figure(malinv.fit(DATA / "track_5rps.csv"))
-    bad = fit_figure(malinv.fit(DATA / "track_delayed.csv"))
+    bad = fit_figure(malinv.fit(DATA / "track_delayed.csv", fixed=BALANCED))
     assert "NOT A MEASUREMENT" not in good._suptitle.get_text()
     assert bad._suptitle.get_text().startswith("malinv fit: track_delayed.csv (NOT A MEASUREMENT:")
     assert bad._suptitle.get_color() == "darkred"

@@ -37,17 +37,22 @@ def _synthetic(kind: str) -> Track:
 
 
 @pytest.mark.parametrize(
-    "kind",
+    ("kind", "fixed"),
     [
-        "constant",
-        "sine",
-        *(pytest.param(k, marks=pytest.mark.slow) for k in ("random walk", "drift")),
+        pytest.param("constant", BALANCED, id="constant-balanced"),
+        pytest.param("sine", BALANCED, id="sine-balanced"),
+        *(
+            pytest.param(k, None, id=f"{k}-unbalance free", marks=pytest.mark.slow)
+            for k in ("constant", "sine", "random walk", "drift")
+        ),
     ],
 )
-def test_tracks_the_model_cannot_make_are_not_measurements(kind):
-    """A constant offset and a sine by default; a random walk and a drift in the slow
-    run (each flagged fit searches the whole spin range)."""
-    result = fit(_synthetic(kind))
+def test_tracks_the_model_cannot_make_are_not_measurements(kind, fixed):
+    """A constant offset and a sine fitted balanced by default; all four with the
+    unbalance free (the default fit) in the slow run. Each flagged fit searches the
+    whole spin range; with the unbalance free that takes 5-11 times the CPU (18 s for
+    the constant offset on a loaded machine)."""
+    result = fit(_synthetic(kind), fixed=fixed)
     assert not result.goodness.ok and not result.measurement
     assert any("not a measurement" in w for w in result.warnings)
     assert "NOT A MEASUREMENT" in result.report()
@@ -83,15 +88,15 @@ def test_a_wrong_missile_or_wrong_units_is_not_a_measurement(simulated, fitted, 
 
 def test_stated_camera_noise_far_below_the_residuals_warns():
     track = noisy_track(2e-3, 0.6, 5.3, seed=3, noise=0.05)
-    assert fit(track, noise=0.05).goodness.ok
-    loud = fit(track, noise=0.02)
+    assert fit(track, noise=0.05, fixed=BALANCED).goodness.ok
+    loud = fit(track, noise=0.02, fixed=BALANCED)
     assert not loud.goodness.ok and loud.goodness.noise_ratio == pytest.approx(2.5, rel=0.05)
     assert any("times the stated camera noise" in w for w in loud.warnings)
 
 
 def test_a_solution_on_a_bound_is_not_a_measurement():
     track = noisy_track(2e-3, 0.6, 12.0, seed=4)
-    result = fit(track, spin_range=(12.03, 14.0))  # the optimum, 12, just outside
+    result = fit(track, spin_range=(12.03, 14.0), fixed=BALANCED)  # the optimum, 12, just outside
     assert "spin" in result.goodness.on_bound and not result.measurement
 
 
