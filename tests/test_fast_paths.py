@@ -112,14 +112,21 @@ def test_the_first_stage_on_ar1_noise_finds_the_exhaustive_searchs_optimum(ar1_t
             assert abs(fast.value(name) - full.value(name)) < 1e-4 * stderr
 
 
-def test_correlated_noise_is_not_taken_for_a_wrong_basin():
+@pytest.mark.parametrize(
+    "fixed",
+    [pytest.param(BALANCED, id="balanced"),
+     pytest.param(None, id="unbalance free", marks=pytest.mark.slow)],
+)  # fmt: skip
+def test_correlated_noise_is_not_taken_for_a_wrong_basin(fixed):
     # Local fits in the wrong basins of the spin, with AR(1) camera noise: the residual
     # holds the true spiral's wobble, prewhitened or not; the right basin is trusted.
+    # Balanced by default; with the unbalance free (the default fit's problem: 15 times
+    # the CPU) in the slow run.
     run = simulate("report-typical", 3e-3, 0.7, 5.3)
     clean = run.to_track(0.0)
     e = _ar1(0.5, 7, len(clean.t), 0.02 * INCH)
     track = Track(clean.t.copy(), clean.x + e[0], clean.y + e[1], "in")
-    prep = prepare(track, None, (), None, "consistent", False, None, None, "auto",
+    prep = prepare(track, None, (), fixed, "consistent", False, None, None, "auto",
                    FitOptions().control)  # fmt: skip
     p, s = prep.problem, prep.search
     wrong = 0
