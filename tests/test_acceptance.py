@@ -19,6 +19,10 @@ from malinv.estimation.uncertainty import t_quantile
 
 DATA = Path(__file__).parents[1] / "data"
 CONTRACT = {"spec", "unit", "verdict", "reason"}
+# The tracks here are of a balanced missile; the checks of the verdicts over many fits
+# and of a wrong missile fit them balanced (a quarter of the CPU of the default fit, which
+# estimates the unbalance too).
+BALANCED = {"unbalance": 0}
 
 
 @pytest.fixture(scope="module")
@@ -120,7 +124,7 @@ def test_a_result_that_is_not_a_measurement_is_inconclusive_and_says_why(detecte
 
 @pytest.mark.slow  # the search goes exhaustive on a track the model does not describe
 def test_a_wrong_missile_is_inconclusive_whatever_the_spec():
-    result = malinv.fit(DATA / "track_5rps.csv", missile="report-square-wave")
+    result = malinv.fit(DATA / "track_5rps.csv", missile="report-square-wave", fixed=BALANCED)
     assert not result.measurement
     for spec in ("1urad", "1rad"):
         a = result.with_spec(spec).acceptance
@@ -185,7 +189,7 @@ def test_at_the_spec_a_motor_is_passed_or_failed_one_time_in_twenty():
     alpha, runs = 1e-3, 200
     run = malinv.simulate("report-typical", alpha, 0.7, 5.0)
     verdicts = [
-        malinv.fit(run.to_track(0.02, seed=1000 + k), fixed={"spin": 5.0})
+        malinv.fit(run.to_track(0.02, seed=1000 + k), fixed={"spin": 5.0, **BALANCED})
         .with_spec(alpha)
         .acceptance.verdict
         for k in range(runs)
