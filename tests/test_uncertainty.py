@@ -48,7 +48,9 @@ def test_robust_stderr_follows_the_scatter_of_glitched_tracks():
         x = track.x.copy()
         bad = rng.choice(len(x), 36, replace=False)
         x[bad] += rng.choice([-1.0, 1.0], 36) * INCH
-        result = fit(Track(track.t, x, track.y, "in"), loss="soft_l1", fixed={"spin": 5.3})
+        result = fit(
+            Track(track.t, x, track.y, "in"), loss="soft_l1", fixed={"spin": 5.3, **BALANCED}
+        )
         values.append(result.parameters["alpha"].value)
         errors.append(result.parameters["alpha"].stderr)
     ratio = np.std(values, ddof=1) / np.mean(errors)
