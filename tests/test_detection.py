@@ -125,12 +125,12 @@ def test_a_malalignment_of_five_bounds_is_usually_detected(spin):
 def test_the_upper_limit_covers():
     """At alpha = 1 bound (mostly undetected; 30 tracks), the 95% upper limit is above
     the truth in at least the share of the undetected tracks that a 95% coverage
-    reaches with probability 99.9%."""
+    reaches with probability 99.9%. Fitted balanced, as the bound is."""
     t = default_times()
     crb = cramer_rao(t, {"alpha": 1e-4, "phase": 0.4, "spin": 6.0}, 0.02 * INCH)["alpha"]
     limits = []
     for k in range(30):
-        det = fit(noisy_track(crb, 0.4, 6.0, seed=9700 + k)).detection
+        det = fit(noisy_track(crb, 0.4, 6.0, seed=9700 + k), fixed=BALANCED).detection
         if not det.detected:
             limits.append(det.alpha_upper95)
     assert len(limits) >= 20
