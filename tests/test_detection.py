@@ -18,15 +18,22 @@ BALANCED = {"unbalance": 0}
 INCH = 0.0254
 
 
-def test_pure_noise_is_not_detected_and_gets_an_upper_limit():
-    result = fit(noisy_track(0.0, 0.0, 5.0, seed=11))
+@pytest.mark.parametrize(
+    "fixed",
+    [pytest.param(BALANCED, id="balanced"),
+     pytest.param(None, id="unbalance free", marks=pytest.mark.slow)],
+)  # fmt: skip
+def test_pure_noise_is_not_detected_and_gets_an_upper_limit(fixed):
+    """Balanced by default; with the unbalance free (the default fit: its null field
+    profiles the unbalance, ten times the CPU) in the slow run."""
+    result = fit(noisy_track(0.0, 0.0, 5.0, seed=11), fixed=fixed)
     det = result.detection
     assert det.detected is False and det.p_value > 0.05
     assert det.statistic < det.threshold
     alpha = result.parameters["alpha"]
     # The limit is set where alpha is least determined, at the fastest spin searched
     # (50 rev/s, one bound 5.9e-5 rad): with no signal a few bounds (2.5 here, 2.5-2.7
-    # over three seeds).
+    # over three seeds, balanced; 2.9 here with the unbalance free).
     t = default_times()
     fastest = cramer_rao(t, {"alpha": 1e-6, "phase": 0.0, "spin": 50.0}, 0.02 * INCH,
                          free=["alpha", "phase"])["alpha"]  # fmt: skip
@@ -43,9 +50,9 @@ def test_pure_noise_is_not_detected_and_gets_an_upper_limit():
 
 def test_a_known_spin_tightens_the_limit():
     track = noisy_track(0.0, 0.0, 5.0, seed=12)
-    wide = fit(track).detection
-    narrow = fit(track, spin_range=(4.0, 6.0)).detection
-    known = fit(track, fixed={"spin": 5.0}).detection
+    wide = fit(track, fixed=BALANCED).detection
+    narrow = fit(track, spin_range=(4.0, 6.0), fixed=BALANCED).detection
+    known = fit(track, fixed={"spin": 5.0, **BALANCED}).detection
     assert not (wide.detected or narrow.detected or known.detected)
     assert known.threshold < narrow.threshold < wide.threshold
     assert known.alpha_upper95 < narrow.alpha_upper95 < wide.alpha_upper95
@@ -64,7 +71,7 @@ def test_no_thrust_means_no_information_on_alpha():
     silent = m.with_options(thrust_n=Table(np.array([0.0, 1.0]), np.array([0.0, 0.0]), False))
     t = default_times()
     e = 0.02 * INCH * np.random.default_rng(3).standard_normal((2, len(t)))
-    result = fit(Track(t, e[0], e[1], "in"), missile=silent)
+    result = fit(Track(t, e[0], e[1], "in"), missile=silent, fixed=BALANCED)
     assert result.parameters["alpha"].identifiable is False
     assert result.parameters["alpha"].ci95 is None
     assert result.detection.detected is False and result.detection.alpha_upper95 is None
@@ -73,7 +80,7 @@ def test_no_thrust_means_no_information_on_alpha():
 
 def test_ignition_after_the_track_means_no_information_on_alpha():
     track = noisy_track(0.0, 0.0, 5.0, seed=14)
-    result = fit(track, fixed={"ignition_time": 5.0})
+    result = fit(track, fixed={"ignition_time": 5.0, **BALANCED})
     assert result.parameters["alpha"].identifiable is False
     assert result.detection.threshold is None and result.detection.alpha_upper95 is None
 
@@ -119,12 +126,12 @@ def test_a_malalignment_of_five_bounds_is_usually_detected(spin):
 def test_the_upper_limit_covers():
     """At alpha = 1 bound (mostly undetected; 30 tracks), the 95% upper limit is above
     the truth in at least the share of the undetected tracks that a 95% coverage
-    reaches with probability 99.9%."""
+    reaches with probability 99.9%. Fitted balanced, as the bound is."""
     t = default_times()
     crb = cramer_rao(t, {"alpha": 1e-4, "phase": 0.4, "spin": 6.0}, 0.02 * INCH)["alpha"]
     limits = []
     for k in range(30):
-        det = fit(noisy_track(crb, 0.4, 6.0, seed=9700 + k)).detection
+        det = fit(noisy_track(crb, 0.4, 6.0, seed=9700 + k), fixed=BALANCED).detection
         if not det.detected:
             limits.append(det.alpha_upper95)
     assert len(limits) >= 20
