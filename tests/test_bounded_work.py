@@ -15,6 +15,7 @@ import malinv
 from malinv import limits
 from malinv.cli import main
 from malinv.errors import InputError
+from malinv.estimation import filtering
 from malinv.io import samples, track
 from malinv.io.track import read_track
 
@@ -159,3 +160,23 @@ def test_the_command_line_says_it_before_the_work(capsys, monkeypatch):
         main(["study", "--spin", "7.5", "--runs", "1000"])
     err = capsys.readouterr().err
     assert err.startswith("malinv: study of 1000 tracks of 1201 samples: about 60 s")
+
+
+def test_following_a_log_says_the_filters_estimate_once(monkeypatch, tmp_path):
+    """``--follow`` re-filters the log at each new line: the time estimate is said at the
+    first filter only (it repeated on every line of a log over ~260k samples), and
+    :func:`limits.quiet_estimates` silences only its block."""
+    out = io.StringIO()
+
+    def slow_filter(track, **kwargs):
+        return limits.announce(95.0, "filter", stream=out)
+
+    monkeypatch.setattr(filtering, "filter", slow_filter)
+    live = filtering.follow(tmp_path / "stand.csv")
+    for _ in range(3):
+        live._filter(None)
+    assert out.getvalue().count("malinv: filter: about") == 1
+    with limits.quiet_estimates():
+        limits.announce(95.0, "study", stream=out)
+    limits.announce(95.0, "design", stream=out)
+    assert "study" not in out.getvalue() and out.getvalue().count("\n") == 2

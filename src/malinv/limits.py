@@ -12,10 +12,12 @@ so a bad value is one :class:`~malinv.errors.InputError` whichever way it comes.
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import math
 import numbers
 import re
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 
 from .errors import InputError
 from .parameters import IGNITION_MARGIN_S, MAX_ALPHA_RAD, MAX_SPIN_REV_S, THRUST_SCALE_RANGE
@@ -170,6 +172,20 @@ def about(seconds: float) -> str:
     return f"about {seconds / 60:.0f} min"
 
 
+_QUIET = contextvars.ContextVar("malinv_quiet_estimates", default=False)
+
+
+@contextlib.contextmanager
+def quiet_estimates() -> Iterator[None]:
+    """Within the block, :func:`announce` says nothing (a caller that repeats one
+    estimate, as ``--follow`` re-filtering a growing log, has said it once)."""
+    token = _QUIET.set(True)
+    try:
+        yield
+    finally:
+        _QUIET.reset(token)
+
+
 def announce(cpu_s: float, what: str, jobs: int = 1, stream=None) -> float:
     """Say on stderr, in one line, how long ``what`` should take, when it is long.
 
@@ -177,15 +193,15 @@ def announce(cpu_s: float, what: str, jobs: int = 1, stream=None) -> float:
     most one a core); when that exceeds :data:`LONG_S` the line ``malinv: WHAT: about
     N s of work, estimated from its size (...)`` is written to ``stream`` (default
     stderr). The machine's load is left out on purpose: the same inputs say the same
-    thing (a busy machine takes longer, and the line says so). Returns the expected
-    seconds.
+    thing (a busy machine takes longer, and the line says so); within
+    :func:`quiet_estimates` nothing is said. Returns the expected seconds.
     """
     import os
     import sys
 
     workers = max(1, min(jobs, os.cpu_count() or 1))
     seconds = cpu_s / workers
-    if seconds > LONG_S:
+    if seconds > LONG_S and not _QUIET.get():
         spread = f" over {workers} processes" if workers > 1 else ""
         out = sys.stderr if stream is None else stream
         try:

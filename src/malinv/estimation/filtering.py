@@ -35,6 +35,7 @@ estimate) with the histories of the final and first passes.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from collections.abc import Iterator, Mapping
@@ -721,6 +722,7 @@ class Follow:
         self.poll = float(poll)
         self.options = options
         self.columns = as_column_map(columns)
+        self._estimated = False  # the filter's time estimate has been said
 
     def __iter__(self) -> Iterator[FollowUpdate]:
         last_size, last_run, cost = -1, -math.inf, 0.0
@@ -746,7 +748,7 @@ class Follow:
                         why = _before_ignition(track, self.options)
                         if not why:
                             started = time.perf_counter()
-                            result = filter(track, **self.options)
+                            result = self._filter(track)
                             cost = time.perf_counter() - started
                 except IncompleteTrack as exc:
                     why = exc.problem
@@ -766,7 +768,16 @@ class Follow:
 
     def result(self) -> FilterResult:
         """The filter's result for every complete line of the log as it is now."""
-        return filter(self._read(), **self.options)
+        return self._filter(self._read())
+
+    def _filter(self, track: Track) -> FilterResult:
+        """The filter of the log so far; its time estimate is said once, the first time
+        (each new line would repeat it)."""
+        quiet = limits.quiet_estimates() if self._estimated else contextlib.nullcontext()
+        with quiet:
+            result = filter(track, **self.options)
+        self._estimated = True
+        return result
 
 
 FOLLOW_BURN_S = 0.02  # the burn a live estimate waits for after the ignition
