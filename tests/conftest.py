@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import json
 import os
+import signal
+import threading
+import warnings
 from pathlib import Path
 
 # One BLAS thread in the tests and in the processes they start (set before numpy
@@ -31,6 +34,31 @@ def reference_cases() -> list[dict]:
 def load_reference(name: str) -> np.ndarray:
     """Columns t [s], x [in], y [in], theta [rad], spin [rev/s]."""
     return np.loadtxt(REFERENCE / name, delimiter=",", skiprows=1)
+
+
+@pytest.fixture(autouse=True)
+def _interrupts_as_python_sets_them(request):
+    """Every test starts and ends with Python's own SIGINT handler and the default
+    SIGTERM (set at the OS level too): the interrupt tests send real signals to child
+    processes, which inherit an ignored SIGINT. Under xdist in CI a worker was once left
+    with SIGINT ignored by an earlier test, so its children ignored Ctrl-C; a test that
+    leaves a handler changed is named in a warning."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    yield
+    changed = [
+        name
+        for sig, name, default in (
+            (signal.SIGINT, "SIGINT", signal.default_int_handler),
+            (signal.SIGTERM, "SIGTERM", signal.SIG_DFL),
+        )
+        if signal.getsignal(sig) is not default
+    ]
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    if changed:
+        warnings.warn(f"{request.node.nodeid} left {', '.join(changed)} changed", stacklevel=1)
 
 
 @pytest.fixture

@@ -163,8 +163,12 @@ def test_no_malalignment_with_unbalance_is_not_detected(kind, spin, narrow):
     assert not det.detected, det
     assert "unbalance profiled" in det.method
     # the unbalance fixes the spin: a tight limit (at 2 rev/s the bound with the unbalance
-    # free is 7.5 times the balanced one, docs/uncertainty.md: 0.2 mrad measured)
-    assert 0.0 < det.alpha_upper95 < (0.25e-3 if abs(spin) <= 2 else 0.05e-3)
+    # free is 7.5 times the balanced one, docs/uncertainty.md: 0.2 mrad measured). The
+    # limit spans the spins within the detection's threshold (11.3) of the best fit: the
+    # tilt alone at 5 rev/s (its spin-squared torque a quarter of 10 rev/s's) leaves a
+    # wider stretch of spins there, and 0.153 mrad is measured.
+    weak = abs(spin) <= 2 or (kind == "dynamic" and abs(spin) <= 5)
+    assert 0.0 < det.alpha_upper95 < (0.25e-3 if weak else 0.05e-3)
     assert result.measurement, result.warnings
     assert abs(result.value("spin") - spin) < 3 * result.parameters["spin"].stderr
 
