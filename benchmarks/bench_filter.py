@@ -125,9 +125,10 @@ def main(argv: list[str] | None = None) -> int:
         for mode in MODES:
             label, duration, seconds, passes = found[mode]["cases"][k]
             speed = duration / seconds
-            target = REAL_TIME_TARGET if mode == "busy" else 0.0
-            verdict = "PASS" if speed >= target else "FAIL"
-            verdict += " (aim met)" if speed >= REAL_TIME_AIM else ""
+            verdict = "- (the target is the busy run's)"
+            if mode == "busy":
+                verdict = "PASS" if speed >= REAL_TIME_TARGET else "FAIL"
+                verdict += " (aim met)" if speed >= REAL_TIME_AIM else ""
             rows.append(
                 f"| {label} | {duration:.2f} | {mode} | {1e3 * seconds:.1f} | {passes} | "
                 f"{speed:.0f} | {verdict} |"
