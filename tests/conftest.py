@@ -36,27 +36,35 @@ def load_reference(name: str) -> np.ndarray:
     return np.loadtxt(REFERENCE / name, delimiter=",", skiprows=1)
 
 
+_DEFAULT_HANDLERS = (
+    (signal.SIGINT, "SIGINT", signal.default_int_handler),
+    (signal.SIGTERM, "SIGTERM", signal.SIG_DFL),
+)
+
+
+def _default_handlers() -> None:
+    for sig, _, handler in _DEFAULT_HANDLERS:
+        signal.signal(sig, handler)
+
+
 @pytest.fixture(autouse=True)
 def _interrupts_as_python_sets_them(request):
     """Every test starts and ends with Python's own SIGINT handler and the default
-    SIGTERM (set at the OS level too): the interrupt tests send real signals to child
-    processes, which inherit an ignored SIGINT. Under xdist in CI a worker was once left
-    with SIGINT ignored by an earlier test, so its children ignored Ctrl-C; a test that
-    leaves a handler changed is named in a warning."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
+    SIGTERM, as a program started from a terminal has them. A test run started in the
+    background (``pytest ... &`` in a script) inherits SIGINT ignored, and so would the
+    child processes to which the interrupt tests send real signals: they would ignore
+    Ctrl-C (five such tests failed so). A test that leaves a handler changed is named
+    in a warning."""
+    main = threading.current_thread() is threading.main_thread()
+    if main:
+        _default_handlers()
     yield
+    if not main:
+        return
     changed = [
-        name
-        for sig, name, default in (
-            (signal.SIGINT, "SIGINT", signal.default_int_handler),
-            (signal.SIGTERM, "SIGTERM", signal.SIG_DFL),
-        )
-        if signal.getsignal(sig) is not default
+        name for sig, name, default in _DEFAULT_HANDLERS if signal.getsignal(sig) is not default
     ]
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    _default_handlers()
     if changed:
         warnings.warn(f"{request.node.nodeid} left {', '.join(changed)} changed", stacklevel=1)
 
