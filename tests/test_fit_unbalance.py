@@ -132,8 +132,7 @@ def test_the_unbalance_is_reported_in_a_balancers_units():
     assert eq["cg_offset_stderr"][0] < 0.1 * result.parameters["cg_offset_x"].stderr
     report = result.report()
     assert "static unbalance" in report and "g mm^2" in report and "equivalent static" in report
-    assert "not separated" in report and "alpha is still determined" in report
-    assert not any("separated" in w for w in result.warnings)  # information, no caveat
+    assert any("not separated" in w and "not a failure" in w for w in result.warnings)
     assert result.to_dict()["start"] == result.start
 
 

@@ -715,9 +715,22 @@ def _warnings(
     for name in unc.no_effect:
         if name != "alpha" or det is None:
             out.append(f"{name} has no visible effect on this track; fix it.")
+    if summary is not None and not summary["separated"]:
+        eq = summary["equivalent_static"]
+        offset = ", ".join(f"{v:.3g}" for v in eq["cg_offset"])
+        out.append(
+            "the static and the couple unbalance are not separated by these data (canonical "
+            f"correlation {summary['canonical_correlation']:.3f}: at a constant spin both act "
+            "as body-fixed torques), so each alone is poorly determined; the data determine "
+            f"their combination, the equivalent static unbalance {eq['magnitude']:.4g} +/- "
+            f"{eq['magnitude_stderr']:.2g} g mm at {eq['angle_deg']:.1f} deg (a CG offset of "
+            f"({offset}) {eq['cg_offset_unit']} with no tilt). This is information, not a "
+            "failure: alpha is determined. A known couple unbalance (a balancing machine's, in "
+            "the missile file's [unbalance]) gives the static one, and the other way round."
+        )
     for group in unc.confounded:
         if set(group) <= set(UNBALANCE):
-            continue  # the report's unbalance block gives the combination the data determine
+            continue  # said above, as the combination the data determine
         text = (
             f"{' and '.join(group)} are determined only in combination (their correlation is "
             "1 to within the noise); fix all but one of them to estimate the rest."

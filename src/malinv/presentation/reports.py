@@ -173,15 +173,7 @@ def _unbalance_lines(r) -> list[str]:
     ]
     eq = u.get("equivalent_static")
     if eq is not None:
-        lines += [
-            _balancer("equivalent static", eq) + "  (what the data determine)",
-            "    static and couple are not separated by these data (canonical correlation "
-            f"{u['canonical_correlation']:.3f}: at a constant spin both act as body-fixed "
-            "torques), so each alone is poorly determined and their combination, the "
-            "equivalent static unbalance, is what the data give; alpha is still determined. A "
-            "known couple unbalance (the missile file's [unbalance]) gives the static one, "
-            "and the other way round.",
-        ]
+        lines.append(_balancer("equivalent static", eq) + "  (what the data determine)")
     return lines
 
 
