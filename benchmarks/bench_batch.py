@@ -104,7 +104,9 @@ def main(argv: list[str] | None = None) -> int:
         t_serial, rows = _best(serial)
         t_cold, cold_rows = _best(lambda: batch.fit_many(paths, workers=2).rows)
         context = multiprocessing.get_context("fork")
-        with cf.ProcessPoolExecutor(2, mp_context=context, initializer=batch._worker_init) as pool:
+        with cf.ProcessPoolExecutor(
+            2, mp_context=context, initializer=batch._worker_init, initargs=(os.getpid(),)
+        ) as pool:
             list(pool.map(batch.run_one, paths[:2], [batch.Settings()] * 2))  # start both
             t_warm, warm_rows = _best(lambda: batch.fit_many(paths, executor=pool).rows)
         first = []
