@@ -36,6 +36,16 @@ def load_reference(name: str) -> np.ndarray:
     return np.loadtxt(REFERENCE / name, delimiter=",", skiprows=1)
 
 
+# The default fit estimates the unbalance; a check of the balanced fit passes this.
+BALANCED = {"unbalance": 0}
+# A check run balanced by default and with the unbalance free (the default fit, several
+# times the CPU) in the slow run.
+BALANCED_AND_FREE = [
+    pytest.param(BALANCED, id="balanced"),
+    pytest.param(None, id="unbalance free", marks=pytest.mark.slow),
+]
+
+
 _DEFAULT_HANDLERS = (
     (signal.SIGINT, "SIGINT", signal.default_int_handler),
     (signal.SIGTERM, "SIGTERM", signal.SIG_DFL),

@@ -12,6 +12,7 @@ import pytest
 from scipy import stats
 
 import malinv
+from conftest import BALANCED
 from malinv import batch
 from malinv.cli import main
 from malinv.estimation.acceptance import alpha_limits, judge, parse_spec
@@ -22,7 +23,6 @@ CONTRACT = {"spec", "unit", "verdict", "reason"}
 # The tracks here are of a balanced missile; the checks of the verdicts over many fits
 # and of a wrong missile fit them balanced (a quarter of the CPU of the default fit, which
 # estimates the unbalance too).
-BALANCED = {"unbalance": 0}
 
 
 @pytest.fixture(scope="module")

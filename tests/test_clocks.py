@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 import malinv
+from conftest import BALANCED
 from malinv.io.track import read_track
 
 DATA = Path(__file__).parents[1] / "data"
@@ -23,7 +24,6 @@ FREE_IGNITION_SE = {2.0: 1e-4, 10.0: 1e-4, 1.7e9: 0.01}
 # With the ignition and the unbalance both free, at epoch time alpha moved by one
 # standard error (not yet understood: the static/couple valley is nearly flat): the
 # ignition-free checks fit balanced until that is resolved.
-BALANCED = {"unbalance": 0}
 
 
 def _shifted(track, shift: float, **metadata):

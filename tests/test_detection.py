@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import noisy_track
+from conftest import BALANCED, BALANCED_AND_FREE, noisy_track
 from malinv import Track, fit, load_missile, simulate
 from malinv.dynamics.missile import Table
 from malinv.dynamics.simulation import default_times
@@ -13,16 +13,11 @@ from malinv.parameters import MAX_ALPHA_RAD
 from malinv.planning.bounds import cramer_rao
 
 # The default fit estimates the unbalance; these checks are of the balanced fit.
-BALANCED = {"unbalance": 0}
 
 INCH = 0.0254
 
 
-@pytest.mark.parametrize(
-    "fixed",
-    [pytest.param(BALANCED, id="balanced"),
-     pytest.param(None, id="unbalance free", marks=pytest.mark.slow)],
-)  # fmt: skip
+@pytest.mark.parametrize("fixed", BALANCED_AND_FREE)
 def test_pure_noise_is_not_detected_and_gets_an_upper_limit(fixed):
     """Balanced by default; with the unbalance free (the default fit: its null field
     profiles the unbalance, ten times the CPU) in the slow run."""

@@ -13,6 +13,7 @@ import pytest
 from scipy.stats import binom
 
 import malinv
+from conftest import BALANCED
 from malinv import batch
 from malinv.cli import main
 from malinv.dynamics.simulation import default_times
@@ -24,7 +25,6 @@ DATA = Path(__file__).parents[1] / "data"
 # advice, the candidates and the warnings' channels fit them balanced: with the
 # unbalance free (tested in test_fit_unbalance.py) a track the model does not describe
 # costs 3-4 times the CPU.
-BALANCED = {"unbalance": 0}
 FIX_BALANCED = ["--fix", "unbalance=0"]
 
 

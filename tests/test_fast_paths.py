@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from scipy.signal import lfilter
 
+from conftest import BALANCED, BALANCED_AND_FREE
 from malinv import FitOptions, Track, fit, simulate
 from malinv import filter as run_filter
 from malinv.dynamics.simulation import default_times
@@ -18,7 +19,6 @@ from malinv.estimation import filtering, goodness, lsq, search
 from malinv.estimation.pipeline import prepare
 
 # The default fit estimates the unbalance; these checks are of the balanced fit.
-BALANCED = {"unbalance": 0}
 
 INCH = 0.0254
 N = 1201
@@ -112,11 +112,7 @@ def test_the_first_stage_on_ar1_noise_finds_the_exhaustive_searchs_optimum(ar1_t
             assert abs(fast.value(name) - full.value(name)) < 1e-4 * stderr
 
 
-@pytest.mark.parametrize(
-    "fixed",
-    [pytest.param(BALANCED, id="balanced"),
-     pytest.param(None, id="unbalance free", marks=pytest.mark.slow)],
-)  # fmt: skip
+@pytest.mark.parametrize("fixed", BALANCED_AND_FREE)
 def test_correlated_noise_is_not_taken_for_a_wrong_basin(fixed):
     # Local fits in the wrong basins of the spin, with AR(1) camera noise: the residual
     # holds the true spiral's wobble, prewhitened or not; the right basin is trusted.

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import malinv
-from conftest import assert_drawn
+from conftest import BALANCED, assert_drawn
 from malinv.cli import main
 from malinv.dynamics.missile import load_missile
 from malinv.dynamics.simulation import Setup
@@ -27,7 +27,6 @@ from malinv.presentation.reports import follow_line
 
 # The filter estimates the unbalance only when asked (--free unbalance); the fits it is
 # compared with hold it at the missile file's values too.
-BALANCED = {"unbalance": 0}
 DATA = Path(__file__).parents[1] / "data"
 TRUTH = json.loads((DATA / "truth.json").read_text())
 INCH = 0.0254

@@ -6,12 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import noisy_track
+from conftest import BALANCED, noisy_track
 from malinv import Track, fit
 from malinv.dynamics.simulation import default_times
 
 # The default fit estimates the unbalance; these checks are of the balanced fit.
-BALANCED = {"unbalance": 0}
 
 INCH = 0.0254
 

@@ -12,13 +12,13 @@ import numpy as np
 import pytest
 
 import malinv
+from conftest import BALANCED
 from malinv.cli import main
 from malinv.dynamics.missile import Table, load_missile
 from malinv.estimation import logs
 from malinv.io.track import Channel, read_track, write_log
 
 # The default fit estimates the unbalance; these checks are of the balanced fit.
-BALANCED = {"unbalance": 0}
 
 ROOT = Path(__file__).parents[1]
 DATA = ROOT / "data"

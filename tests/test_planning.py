@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import malinv
-from conftest import assert_drawn, legend_labels
+from conftest import BALANCED, assert_drawn, legend_labels
 from malinv.cli import main
 from malinv.planning.bounds import cramer_rao
 from malinv.planning.design import BUDGET, Setting, design
@@ -19,7 +19,6 @@ from malinv.planning.study import study
 from malinv.units import INCH_M
 
 # The default fit estimates the unbalance; these checks are of the balanced fit.
-BALANCED = {"unbalance": 0}
 
 MISSILES = Path(__file__).parents[1] / "src" / "malinv" / "missiles"
 DATA = Path(__file__).parents[1] / "data"

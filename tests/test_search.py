@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import assert_global, noisy_track
+from conftest import BALANCED, assert_global, noisy_track
 from malinv import fit, read_track
 from malinv.cli import main
 
@@ -22,9 +22,6 @@ def _truth(rng: np.random.Generator, spin: float) -> dict:
         "phase": float(rng.uniform(-np.pi, np.pi)),
         "spin": spin,
     }
-
-
-BALANCED = {"unbalance": 0}
 
 
 def _check(track, truth, free=(), near=True, fixed=BALANCED, **truth_extra):

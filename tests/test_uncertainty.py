@@ -8,14 +8,13 @@ import math
 import numpy as np
 import pytest
 
-from conftest import noisy_track
+from conftest import BALANCED, noisy_track
 from malinv import Track, fit
 from malinv.dynamics.simulation import default_times
 from malinv.parameters import BALANCED_FREE, DEFAULT_FREE
 from malinv.planning.bounds import cramer_rao
 
 # The default fit estimates the unbalance; these checks are of the balanced fit.
-BALANCED = {"unbalance": 0}
 
 INCH = 0.0254
 
